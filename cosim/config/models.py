@@ -70,6 +70,21 @@ class DataRate(StrEnum):
         return {"250K": -96.0, "1M": -90.0, "2M": -85.0}[self.value]
 
 
+class ChannelAssignment(StrEnum):
+    """How drones are spread over ``radio.n_channels`` radio channels."""
+
+    ROUND_ROBIN = "round_robin"
+    RANDOM = "random"
+
+
+class Culling(StrEnum):
+    """Spatial culling of receivers out of range (a k-d tree rebuilt as drones move)."""
+
+    AUTO = "auto"
+    ON = "on"
+    OFF = "off"
+
+
 class SetpointMode(StrEnum):
     """How the smoothed swarming displacement drives the drone."""
 
@@ -174,6 +189,8 @@ class OscillatorConfig(Cfg):
     frequency_spread_hz: NonNegFloat = 0.0
     coupling_k: Annotated[float, Field(ge=-3.2, le=3.2)] = 0.05
     initial_phases_rad: list[Annotated[float, Field(ge=0, lt=6.283185307179586)]] | None = None
+    # std of each drone's crystal error, applied to theta's frequency and the transmit period alike
+    clock_drift_ppm: Annotated[float, Field(ge=0, le=10_000)] = 0.0
 
     @model_validator(mode="after")
     def _check(self) -> OscillatorConfig:
@@ -236,8 +253,31 @@ class FirmwareConfig(Cfg):
     altitude_gain_per_s: PositiveFloat = 2.0
 
 
+class GilbertElliottConfig(Cfg):
+    """Bursty loss: a two-state (good/bad) continuous-time Markov chain per directed link.
+
+    The chain stays good for an exponential time of mean ``mean_good_s``, bad for
+    one of mean ``mean_bad_s``; a frame is lost with ``loss_good`` or ``loss_bad``.
+    """
+
+    mean_good_s: PositiveFloat
+    mean_bad_s: PositiveFloat
+    loss_good: Probability = 0.0
+    loss_bad: Probability = 1.0
+
+
 class RadioConfig(Cfg):
-    """The shared P2P channel: Enhanced ShockBurst frames, no ACK, no carrier sense."""
+    """The shared P2P channel: Enhanced ShockBurst frames, no ACK, no carrier sense.
+
+    Medium fidelity (all off by default): ``capture_threshold_db`` (None: any
+    audible overlap destroys a frame; else it survives when its power exceeds the
+    sum of the audible interferers' by that many dB), log-normal shadowing per
+    unordered link (``shadowing_sigma_db``; static, or varying over
+    ``shadowing_coherence_s``), Gilbert-Elliott bursty loss per directed link,
+    ``n_channels`` channels (drones on different channels neither hear nor
+    disturb each other). ``culling`` restricts each frame's work to the drones
+    that can be in range (a k-d tree with ``culling_margin_m`` of slack).
+    """
 
     medium: Lax[MediumKind] = MediumKind.PHYSICAL
     data_rate: Lax[DataRate] = DataRate.R2M
@@ -248,6 +288,14 @@ class RadioConfig(Cfg):
     reference_loss_db: NonNegFloat = 40.05
     reference_distance_m: PositiveFloat = 1.0
     loss_probability: Probability = 0.0
+    capture_threshold_db: Annotated[float, Field(ge=-30, le=60)] | None = None
+    shadowing_sigma_db: Annotated[float, Field(ge=0, le=30)] = 0.0
+    shadowing_coherence_s: PositiveFloat | None = None
+    gilbert_elliott: GilbertElliottConfig | None = None
+    n_channels: Annotated[int, Field(ge=1, le=126)] = 1
+    channel_assignment: Lax[ChannelAssignment] = ChannelAssignment.ROUND_ROBIN
+    culling: Lax[Culling] = Culling.AUTO
+    culling_margin_m: PositiveFloat = 1.0
 
     @property
     def effective_sensitivity_dbm(self) -> float:
