@@ -37,6 +37,20 @@ def test_main_config_syncs_fast_and_never_collides_once_slots_settle(run: RunFn)
     assert summary["frames_after_settle"] > 2500
 
 
+def _left_centre(xy: np.ndarray) -> bool:
+    """The drone that started in the centre (the fifth) is now as far out as the others, about."""
+    centre = xy.mean(axis=0)
+    return bool(np.hypot(*(xy[4] - centre)) > 0.5 * np.hypot(*(xy[:4] - centre).T).mean())
+
+
+def test_main_config_ends_in_a_regular_pentagon(run: RunFn) -> None:
+    """The shipped run itself: a regular pentagon when the landing starts, the centre drone gone out."""
+    ds = open_dataset(run(MAIN))
+    landing_start = float(ds.attrs["landing_start_s"])
+    xy = ds["position"].sel(time=landing_start, method="nearest").values[:, :2]
+    assert _is_pentagon(xy) and _left_centre(xy)
+
+
 def test_main_config_leaves_the_quincunx_for_a_regular_pentagon(run: RunFn) -> None:
     """Most seeds end in a regular pentagon whose centre drone has left the centre.
 
@@ -48,9 +62,7 @@ def test_main_config_leaves_the_quincunx_for_a_regular_pentagon(run: RunFn) -> N
     for seed in range(1, 7):
         ds = open_dataset(run(MAIN, seed=seed, duration=120.0))
         xy = ds["position"].values[-1, :, :2]
-        centre = xy.mean(axis=0)
-        left_centre = np.hypot(*(xy[4] - centre)) > 0.5 * np.hypot(*(xy[:4] - centre).T).mean()
-        outcomes.append(_is_pentagon(xy) and left_centre)
+        outcomes.append(_is_pentagon(xy) and _left_centre(xy))
     assert sum(outcomes) >= 5, outcomes
 
 

@@ -63,7 +63,8 @@ def _tx_settle_time(schedule: str, t: np.ndarray, ds: xr.Dataset, present: np.nd
     if schedule == "dual_phase":
         uniformity = slot_uniformity(ds["hidden_phase"].values, present)
         window = max(1, int(round(1.0 / float(np.median(np.diff(t)))))) if t.size > 1 else 1
-        smoothed = median_filter(np.nan_to_num(uniformity, nan=np.inf), size=window, mode="nearest")
+        # "reflect": at the ends the window holds real samples only, not one sample repeated
+        smoothed = median_filter(np.nan_to_num(uniformity, nan=np.inf), size=window, mode="reflect")
         return settle_time(t, smoothed < SLOT_THRESHOLD)
     if schedule == "primary_phase":
         return sync_s
