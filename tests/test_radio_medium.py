@@ -20,7 +20,7 @@ from cosim.radio.medium import Frame, IdealMedium, PhysicalMedium, make_medium
 from cosim.radio.outcomes import Outcome
 from cosim.state import Status, SwarmState
 
-D, C, B, L, BUSY, DOWN, S = (int(o) for o in Outcome)  # DELIVERED ... SENDER, by code order
+D, C, B, L, BUSY, DOWN, S = (int(o) for o in list(Outcome)[:7])  # DELIVERED ... SENDER, by code order
 assert (D, C, B, L, BUSY, DOWN, S) == (0, 1, 2, 3, 4, 5, 6)
 
 NEAR = [[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [0.0, 1.0, 1.0], [1.0, 1.0, 1.0]]

@@ -18,7 +18,7 @@ from cosim.radio.outcomes import Outcome
 from cosim.radio.reference import PerReceiverMedium, overlaps, reference_outcomes
 from cosim.state import Status, SwarmState
 
-D, C, B, L, BUSY, DOWN, S = (int(o) for o in Outcome)
+D, C, B, L, BUSY, DOWN, S = (int(o) for o in list(Outcome)[:7])
 
 
 @dataclass(frozen=True)

@@ -39,6 +39,12 @@ RECEIVER_DOWN test sees the status as it is when the end event runs.
 
 The outcome array is new for every frame and passed to all of that frame's
 listeners: a listener may keep it, but must not modify it (copy it first).
+
+**Culling.** With ``radio.culling`` on (or "auto" for wide swarms of 128 and
+more) a sender's row is computed over the candidates of a k-d tree
+(:mod:`cosim.radio.culling`), the same arithmetic on fewer receivers: the
+outcomes are those of the unculled medium. The medium fidelity options
+(capture, shadowing, bursty loss, channels) live in :mod:`cosim.radio.fidelity`.
 """
 
 from __future__ import annotations
@@ -54,7 +60,8 @@ from simpy.events import Event, Timeout
 
 from cosim.config.models import MediumKind, RadioConfig
 from cosim.radio.airtime import P2P_MAX_DATA_BYTES, deaf_durations_s
-from cosim.radio.channel import squared_audible_range_m2
+from cosim.radio.channel import audible_range_m, squared_audible_range_m2
+from cosim.radio.culling import Neighbours, use_culling
 from cosim.radio.outcomes import Outcome
 from cosim.state import FloatArray, Status, SwarmState
 
@@ -82,6 +89,9 @@ class Frame:
     t_end: float
     payload: bytes
 
+
+Row = tuple[OutcomeArray, OutcomeArray, object]
+"""A sender's cached rows: base outcome, COLLIDED marks where audible, and the fidelity medium's extra."""
 
 FrameListener = Callable[[Frame, OutcomeArray], None]
 """Called once per frame at its end: ``(frame, outcomes)``, outcomes shape (n_agents,), int8 Outcome codes."""
@@ -141,15 +151,17 @@ def check_transmit(state: SwarmState, sender: int, payload: bytes) -> tuple[int,
 class _OnAir:
     """Bookkeeping of one frame between its transmit call and its end event."""
 
-    __slots__ = ("acc", "base", "collides", "frame", "sender", "t_end", "t_request", "t_start")
+    __slots__ = ("acc", "base", "collides", "extra", "frame", "others", "sender", "t_end", "t_request", "t_start")
 
-    def __init__(self, frame: Frame, collides: OutcomeArray, base: OutcomeArray) -> None:
+    def __init__(self, frame: Frame, collides: OutcomeArray, base: OutcomeArray, extra: object = None) -> None:
         self.frame = frame
         self.t_request, self.t_start, self.t_end = frame.t_request, frame.t_start, frame.t_end
         self.sender = frame.sender
         self.collides = collides  # COLLIDED where this frame is audible: what it does to others
         self.base = base  # SENDER / BELOW_SENSITIVITY / DELIVERED of this frame
         self.acc: OutcomeArray | None = None  # BUSY / COLLIDED marks from overlaps, made on first need
+        self.extra = extra  # what the fidelity medium knows of this frame's links (None here)
+        self.others: list[_OnAir] | None = None  # frames on air with this one, kept only with ``extra``
 
 
 class MediumBase:
@@ -195,9 +207,26 @@ class PhysicalMedium(MediumBase):
         self._loss = radio.loss_probability
         self._ongoing: list[_OnAir] = []
         self._version = state.version
-        self._rows: list[tuple[OutcomeArray, OutcomeArray] | None] = [None] * self._n  # (base, collides)
+        self._rows: list[Row | None] = [None] * self._n  # (base, collides, extra)
         self._end_cb = self._end  # bound once, appended to every end event
         self._n_ended = self._n_overlaps = self._n_row_updates = 0
+        self._cull = self._make_culling(radio, audible_range_m(radio))
+
+    def _make_culling(self, radio: RadioConfig, range_m: float) -> Neighbours | None:
+        """The k-d tree of candidate receivers, if ``radio.culling`` asks for one here."""
+        if not use_culling(radio.culling, self._state.position, range_m):
+            return None
+        return Neighbours(range_m, radio.culling_margin_m)
+
+    @property
+    def culled(self) -> bool:
+        """Whether rows are computed over k-d tree candidates only."""
+        return self._cull is not None
+
+    @property
+    def n_tree_builds(self) -> int:
+        """k-d tree (re)builds so far (0 without culling)."""
+        return 0 if self._cull is None else self._cull.n_builds
 
     @property
     def n_ended(self) -> int:
@@ -214,8 +243,8 @@ class PhysicalMedium(MediumBase):
         """Audibility rows computed (cache misses after a position change or a new sender)."""
         return self._n_row_updates
 
-    def _row(self, sender: int) -> tuple[OutcomeArray, OutcomeArray]:
-        """Cached (base, collides) rows of ``sender``, recomputed after a position change.
+    def _row(self, sender: int) -> Row:
+        """Cached (base, collides, None) rows of ``sender``, recomputed after a position change.
 
         Squared distances come as ``|x_r|^2 - 2 x_r . x_s + |x_s|^2`` from norms
         computed once per position version: a row then costs one small matrix
@@ -229,15 +258,21 @@ class PhysicalMedium(MediumBase):
         if row is not None:
             return row
         sq = self._sq
-        hears = self._minus2x @ state.position[sender] + sq <= self._range2 - sq[sender]
-        collides = hears.view(np.int8)  # True is 1 == COLLIDED: what this sender's frames do to others
+        if self._cull is None:
+            hears = self._minus2x @ state.position[sender] + sq <= self._range2 - sq[sender]
+            collides = hears.view(np.int8)  # True is 1 == COLLIDED: what this sender's frames do to others
+        else:  # the same test on the candidates only
+            cand = self._cull.candidates(sender)
+            near = self._minus2x[cand] @ state.position[sender] + sq[cand] <= self._range2 - sq[sender]
+            collides = np.zeros(self._n, dtype=np.int8)
+            collides[cand[near]] = 1
         base = _BASE_BY_AUDIBLE.take(collides)
         base[sender] = _SENDER
         # Both rows are shared by every frame of this sender until the next move; they
         # never leave the medium (listeners get new arrays), so nothing mutates them.
-        self._rows[sender] = base, collides
+        row = self._rows[sender] = base, collides, None
         self._n_row_updates += 1
-        return base, collides
+        return row
 
     def _new_positions(self, position: FloatArray) -> None:
         """Forget every cached row; precompute what all rows of this position version share."""
@@ -245,6 +280,8 @@ class PhysicalMedium(MediumBase):
         self._rows = [None] * self._n
         self._sq = np.einsum("ij,ij->i", position, position)
         self._minus2x = -2.0 * position
+        if self._cull is not None:
+            self._cull.refresh(position)
 
     def transmit(self, sender: int, payload: bytes) -> Frame:
         """Start sending ``payload`` from ``sender`` now; schedules the frame's end event.
@@ -272,12 +309,12 @@ class PhysicalMedium(MediumBase):
         row = self._rows[sender]
         if row is None or state.version != self._version:
             row = self._row(sender)
-        base, collides = row
+        base, collides, extra = row
         now = self._env.now
         deaf = self._deaf[len(payload)]
         frame = Frame(self._n_frames, sender, now, now + self._ramp, now + deaf, payload)
         self._n_frames += 1
-        rec = _OnAir(frame, collides, base)
+        rec = _OnAir(frame, collides, base, extra)
         ongoing = self._ongoing
         if len(ongoing) > 1 or (ongoing and ongoing[-1].t_end > now):
             self._ongoing = self._account_overlaps(rec, now)
@@ -298,6 +335,8 @@ class PhysicalMedium(MediumBase):
                 self._n_overlaps += 1
                 f.acc = _merge(f.acc, g.collides)
                 g.acc = _merge(g.acc, f.collides)
+                if g.extra is not None:  # the fidelity medium weighs its interferers (capture)
+                    _keep_overlap(f, g)
             if g.t_request < f.t_end and f.t_start < g.t_end:  # g's sender deaf during f
                 f.acc = _mark_busy(f.acc, f.collides, g.sender)
             if f.t_request < g.t_end and g.t_start < f.t_end:  # f's sender deaf during g
@@ -308,16 +347,34 @@ class PhysicalMedium(MediumBase):
     def _end(self, event: Event) -> None:
         """End event of one frame: outcomes for every agent, then the listeners."""
         rec = cast(_OnAir, event.value)
-        out = _DOWN_BY_STATUS.take(self._state.status)
-        np.maximum(out, rec.base, out=out)
-        if rec.acc is not None:
-            np.maximum(out, rec.acc, out=out)
+        out = base_outcomes(self._state.status, rec)
         if self._loss > 0.0:
             _apply_loss(out, self._rng.random(self._n), self._loss)
         self._n_ended += 1
-        frame = rec.frame
+        self._report(rec.frame, out)
+
+    def _report(self, frame: Frame, out: OutcomeArray) -> None:
+        """Hand one frame's outcomes to every listener, in subscription order."""
         for listener in self._listeners:
             listener(frame, out)
+
+
+def base_outcomes(status: NDArray[np.int8], rec: _OnAir) -> OutcomeArray:
+    """Outcomes of ``rec`` before any loss: receiver status, its base row and its overlap marks."""
+    out = _DOWN_BY_STATUS.take(status)
+    np.maximum(out, rec.base, out=out)
+    if rec.acc is not None:
+        np.maximum(out, rec.acc, out=out)
+    return out
+
+
+def _keep_overlap(f: _OnAir, g: _OnAir) -> None:
+    """Remember that ``f`` and ``g`` were on air together, each in the other's list."""
+    for a, b in ((f, g), (g, f)):
+        if a.others is None:
+            a.others = [b]
+        else:
+            a.others.append(b)
 
 
 def _merge(acc: OutcomeArray | None, marks: OutcomeArray) -> OutcomeArray:
@@ -383,7 +440,11 @@ class IdealMedium(MediumBase):
 def make_medium(
     env: simpy.Environment, radio: RadioConfig, state: SwarmState, rng: np.random.Generator
 ) -> PhysicalMedium | IdealMedium:
-    """The medium selected by ``radio.medium``."""
+    """The medium selected by ``radio.medium``; the fidelity medium if any fidelity option is on."""
     if radio.medium == MediumKind.IDEAL:
         return IdealMedium(env, radio, state, rng)
+    from cosim.radio.fidelity import FidelityMedium, needs_fidelity
+
+    if needs_fidelity(radio):
+        return FidelityMedium(env, radio, state, rng)
     return PhysicalMedium(env, radio, state, rng)

@@ -9,8 +9,13 @@ class Outcome(IntEnum):
     """What happened to one frame at one agent.
 
     When several causes apply, the first in this precedence wins:
-    SENDER, RECEIVER_DOWN, RECEIVER_BUSY, BELOW_SENSITIVITY, COLLIDED, LOST,
-    DELIVERED. (A receiver that was not listening cannot also have collided.)
+    SENDER, OTHER_CHANNEL, RECEIVER_DOWN, RECEIVER_BUSY, BELOW_SENSITIVITY,
+    COLLIDED, LOST, BURST_LOST, DELIVERED. (A receiver that was not listening
+    cannot also have collided.) LOST is the independent random loss
+    (``radio.loss_probability``), BURST_LOST the Gilbert-Elliott loss of the
+    link's current state; OTHER_CHANNEL marks a receiver tuned to another radio
+    channel. The last two never occur unless those options are on; they come
+    last so that the codes of the default medium keep their values.
     """
 
     DELIVERED = 0
@@ -20,6 +25,8 @@ class Outcome(IntEnum):
     RECEIVER_BUSY = 4
     RECEIVER_DOWN = 5
     SENDER = 6
+    BURST_LOST = 7
+    OTHER_CHANNEL = 8
 
 
 N_OUTCOMES = len(Outcome)

@@ -9,7 +9,11 @@
   order of loss draws.
 
 Both take frame times from :func:`cosim.radio.airtime.frame_times`, so that
-their times are the fast medium's to the bit. Audibility is the literal
+their times are the fast medium's to the bit. :func:`reference_outcomes` also
+covers the fidelity options of :class:`~cosim.radio.fidelity.FidelityMedium`
+(channels, shadowing, capture, Gilbert-Elliott) with the same per-link model
+functions (:mod:`cosim.radio.links`) and its own loops for everything else;
+:class:`PerReceiverMedium` refuses them. Audibility is the literal
 ``received_power_dbm >= effective_sensitivity_dbm``, where the fast medium
 compares squared distances with the squared range: the two agree except for a
 receiver within rounding error of the range boundary.
@@ -18,6 +22,7 @@ receiver within rounding error of the range boundary.
 from __future__ import annotations
 
 from collections.abc import Sequence
+import math
 from functools import partial
 
 import numpy as np
@@ -27,6 +32,8 @@ from numpy.typing import ArrayLike, NDArray
 from cosim.config.models import RadioConfig
 from cosim.radio.airtime import esb_airtime_s, frame_times
 from cosim.radio.channel import received_power_dbm
+from cosim.radio.fidelity import needs_fidelity
+from cosim.radio.links import assign_channels, link_budget, shadowing_db, squared_lengths, substream
 from cosim.radio.medium import Frame, MediumBase, check_transmit
 from cosim.radio.outcomes import Outcome
 from cosim.state import Status, SwarmState
@@ -56,7 +63,8 @@ def reference_outcomes(
     up_at_end : bool, shape (n_frames, n): whose radio is up at each frame's end.
     radio : channel configuration.
     rng : loss generator; one ``rng.random(n)`` per frame in ``(t_end, index)``
-        order, only if ``radio.loss_probability > 0``.
+        order, only if ``radio.loss_probability > 0``. With fidelity options,
+        its named children as in :mod:`cosim.radio.fidelity`.
 
     Returns
     -------
@@ -76,8 +84,14 @@ def reference_outcomes(
     sender = [s for s, _, _ in frames]
     t_request = [t for _, t, _ in frames]
     times = [frame_times(t, size, radio) for _, t, size in frames]
-    sensitivity = radio.effective_sensitivity_dbm
-    hears = [received_power_dbm(pos[f][sender[f]], pos[f], radio) >= sensitivity for f in range(n_frames)]
+    fidelity = needs_fidelity(radio)
+    channel = assign_channels(radio, n, substream(rng, "channels")) if fidelity else np.zeros(n, dtype=np.int16)
+    if fidelity:
+        hears, power = _fidelity_links(frames, pos, channel, radio, rng)
+    else:
+        sensitivity = radio.effective_sensitivity_dbm
+        hears = [received_power_dbm(pos[f][sender[f]], pos[f], radio) >= sensitivity for f in range(n_frames)]
+    capture = None if radio.capture_threshold_db is None else 10.0 ** (radio.capture_threshold_db / 10.0)
     out = np.empty((n_frames, n), dtype=np.int8)
     for f in range(n_frames):
         t_start, t_end = times[f]
@@ -85,11 +99,20 @@ def reference_outcomes(
             busy = any(
                 sender[g] == r and overlaps(t_request[g], times[g][1], t_start, t_end) for g in range(n_frames)
             )
-            collided = any(
-                g != f and hears[g][r] and overlaps(times[g][0], times[g][1], t_start, t_end) for g in range(n_frames)
-            )
+            interferers = [
+                g for g in range(n_frames)
+                if g != f and hears[g][r] and overlaps(times[g][0], times[g][1], t_start, t_end)
+            ]
+            collided = bool(interferers)
+            if collided and capture is not None:
+                total = 0.0
+                for g in interferers:  # index order = transmit order, as the fast medium adds them
+                    total += float(power[g][r])
+                collided = not float(power[f][r]) >= capture * total
             if r == sender[f]:
                 out[f, r] = Outcome.SENDER
+            elif channel[r] != channel[sender[f]]:
+                out[f, r] = Outcome.OTHER_CHANNEL
             elif not up[f, r]:
                 out[f, r] = Outcome.RECEIVER_DOWN
             elif busy:
@@ -106,7 +129,56 @@ def reference_outcomes(
             for r in range(n):
                 if out[f, r] == Outcome.DELIVERED and u[r] < radio.loss_probability:
                     out[f, r] = Outcome.LOST
+    if radio.gilbert_elliott is not None:
+        _gilbert_elliott(out, sender, times, hears, radio, substream(rng, "gilbert_elliott"))
     return out
+
+
+def _fidelity_links(
+    frames: Sequence[tuple[int, float, int]],
+    pos: NDArray[np.float64],
+    channel: NDArray[np.int16],
+    radio: RadioConfig,
+    rng: np.random.Generator,
+) -> tuple[list[NDArray[np.bool_]], list[NDArray[np.float64]]]:
+    """Who hears each frame (same channel, shadowed power at or above sensitivity) and at what power, mW."""
+    seed = int(substream(rng, "shadowing").integers(2**63))
+    everyone = np.arange(pos.shape[1])
+    hears, power = [], []
+    for f, (s, t, _) in enumerate(frames):
+        d2 = squared_lengths(pos[f], s, everyone)
+        audible, mw = link_budget(d2, shadowing_db(seed, s, everyone, t, radio), radio)
+        audible &= (channel == channel[s]) & (everyone != s)
+        hears.append(audible)
+        power.append(np.where(audible, mw, 0.0))
+    return hears, power
+
+
+def _gilbert_elliott(
+    out: NDArray[np.int8],
+    sender: list[int],
+    times: list[tuple[float, float]],
+    hears: list[NDArray[np.bool_]],
+    radio: RadioConfig,
+    rng: np.random.Generator,
+) -> None:
+    """The link chains, one link at a time in (t_end, index) order: DELIVERED -> BURST_LOST where lost."""
+    ge = radio.gilbert_elliott
+    assert ge is not None
+    a, b = 1.0 / ge.mean_good_s, 1.0 / ge.mean_bad_s
+    pi_b = a / (a + b)
+    state: dict[tuple[int, int], tuple[bool, float]] = {}
+    for f in sorted(range(len(sender)), key=lambda g: (times[g][1], g)):
+        receivers = [r for r in range(out.shape[1]) if hears[f][r]]
+        u, v = rng.random(len(receivers)), rng.random(len(receivers))
+        t = times[f][1]
+        for k, r in enumerate(receivers):
+            bad0, t0 = state.get((sender[f], r), (False, -math.inf))
+            p_bad = pi_b + (float(bad0) - pi_b) * math.exp(-(a + b) * (t - t0))
+            bad = bool(u[k] < p_bad)
+            state[(sender[f], r)] = (bad, t)
+            if v[k] < (ge.loss_bad if bad else ge.loss_good) and out[f, r] == Outcome.DELIVERED:
+                out[f, r] = Outcome.BURST_LOST
 
 
 class _Reception:
@@ -152,6 +224,9 @@ class PerReceiverMedium(MediumBase):
 
     def __init__(self, env: simpy.Environment, radio: RadioConfig, state: SwarmState, rng: np.random.Generator):
         super().__init__(env, state)
+        if needs_fidelity(radio):
+            raise ValueError("PerReceiverMedium has no fidelity options (capture, shadowing, bursty loss, "
+                             "channels); compare FidelityMedium with reference_outcomes")
         self._radio = radio
         self._rng = rng
         self._n = state.n_agents

@@ -1,0 +1,75 @@
+"""Spatial culling: which agents can be within range of a sender, from a k-d tree rebuilt as they move.
+
+The tree is built on the positions of one moment, with the candidates of a
+sender those within ``range_m + 2 margin_m`` then. While no agent has moved
+more than ``margin_m`` from where it was at the build, no pair has closed in
+by more than ``2 margin_m``, so every agent within ``range_m`` now is a
+candidate: the exact range test on the candidates alone gives the same answer
+as on everyone. The first position version that breaks the bound rebuilds the
+tree. Drones move slowly against radio ranges, so rebuilds are rare.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from cosim.config.models import Culling
+from cosim.state import FloatArray
+
+IntArray = NDArray[np.intp]
+
+AUTO_MIN_AGENTS = 128
+"""``culling = "auto"`` culls from this many agents on, when the swarm is wider than twice the range."""
+
+
+def use_culling(mode: Culling, position: FloatArray, range_m: float) -> bool:
+    """Whether to cull: always ("on"), never ("off"), or for large, wide swarms ("auto")."""
+    if mode != Culling.AUTO:
+        return mode == Culling.ON
+    if len(position) < AUTO_MIN_AGENTS:
+        return False
+    extent = float(np.max(np.ptp(position, axis=0)))
+    return extent > 2.0 * range_m
+
+
+class Neighbours:
+    """Candidate receivers per sender, valid while every agent stays within ``margin_m`` of its build position.
+
+    Parameters
+    ----------
+    range_m : largest distance at which anything is heard, m (>= 0).
+    margin_m : how far agents may move before the tree is rebuilt, m (> 0).
+    """
+
+    def __init__(self, range_m: float, margin_m: float) -> None:
+        if not range_m >= 0 or not margin_m > 0:
+            raise ValueError(f"need range_m >= 0 and margin_m > 0, got {range_m!r}, {margin_m!r}")
+        self._radius = range_m + 2.0 * margin_m
+        self._margin2 = margin_m * margin_m
+        self._built: FloatArray | None = None
+        self._tree: cKDTree | None = None
+        self._cache: dict[int, IntArray] = {}
+        self.n_builds = 0
+
+    def refresh(self, position: FloatArray) -> None:
+        """Call after the positions changed: rebuild if any agent left its margin."""
+        built = self._built
+        if built is not None:
+            d = position - built
+            if float(np.max(np.einsum("ij,ij->i", d, d))) <= self._margin2:
+                return
+        self._built = position.copy()
+        self._tree = cKDTree(self._built)
+        self._cache.clear()
+        self.n_builds += 1
+
+    def candidates(self, sender: int) -> IntArray:
+        """Sorted agent indices (the sender included) that may be in range of ``sender``."""
+        got = self._cache.get(sender)
+        if got is None:
+            assert self._tree is not None and self._built is not None, "refresh() first"
+            got = np.sort(np.asarray(self._tree.query_ball_point(self._built[sender], self._radius), dtype=np.intp))
+            self._cache[sender] = got
+        return got
