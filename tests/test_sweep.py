@@ -27,7 +27,8 @@ import xarray as xr
 from cosim.cli import ExitCode
 from cosim.cli_sweep import add_commands
 from cosim.config.loader import ConfigError, apply_overrides
-from cosim.results import check_result, open_dataset, read_attrs
+from cosim.analysis.windows import tail_metrics
+from cosim.results import check_result, open_dataset, open_radio, read_attrs
 from cosim.sweep import load_sweep, read_table, run_sweep
 from cosim.sweep.spec import derive_seed, toml_value
 from tests.conftest import CONFIGS, run_cli
@@ -271,6 +272,31 @@ def test_rerun_skips_every_complete_run(smoke_out: Path,
     assert time.perf_counter() - t0 < 5.0
     assert {p: p.stat().st_mtime_ns for p in (out / "runs").glob("*.h5")} == before
     assert read_table(out / "summary.h5")["status"].values.tolist() == ["complete"] * 4
+
+
+def test_a_new_tail_adds_the_tail_metrics_without_running_again(
+        cluster: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """tail_s adds the channel of each run's last seconds; changing it resummarises, never reruns."""
+    body = 'seed = 5\nreplicates = 1\n[set]\nduration_s = 1.0\n'
+    path = write_sweep(tmp_path, body)
+    out = tmp_path / "out"
+    code, report, err = sweep_cli(capsys, path, "--out", out, "--scheduler", cluster.scheduler_address)
+    assert code == ExitCode.OK and report["n_ran"] == 1, err
+    assert "collisions_tail" not in read_table(out / "summary.h5")
+    result = next((out / "runs").glob("*.h5"))
+    made = result.stat().st_mtime_ns
+    path.write_text(path.read_text().replace("replicates = 1", "replicates = 1\ntail_s = 0.5"))
+    code, report, err = sweep_cli(capsys, path, "--out", out, "--scheduler", cluster.scheduler_address)
+    assert code == ExitCode.OK and report["n_failed"] == 0, err
+    assert result.stat().st_mtime_ns == made
+    row = read_table(out / "summary.h5").isel(run=0)
+    expected = tail_metrics(open_radio(result), 1.0, 0.5)
+    assert expected["frames_tail"] > 0
+    for key, value in expected.items():
+        got = row[key].item()
+        assert np.isnan(got) if value is None else got == value, key
+    code, report, _ = sweep_cli(capsys, path, "--out", out)
+    assert report["n_skipped"] == 1  # the stored summary now has this tail
 
 
 def test_a_run_in_a_sweep_equals_the_same_run_alone(smoke_out: Path, tmp_path: Path) -> None:

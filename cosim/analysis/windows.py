@@ -140,3 +140,36 @@ def by_drone(radio: xr.Dataset, start_s: float = -math.inf, end_s: float = math.
         out[f"delivered_fraction_as_{role}"] = ("agent", delivered)
         out[f"collided_fraction_as_{role}"] = ("agent", collided)
     return xr.Dataset(out, coords={"agent": agents})
+
+
+def tail_metrics(radio: xr.Dataset, duration_s: float, tail_s: float) -> dict[str, float | int | None]:
+    """The channel in the last ``tail_s`` of a run, and when its last collision began.
+
+    A schedule that converges (DESYNC) is judged by its steady state: the
+    frames starting in ``[duration_s - tail_s, duration_s]`` and their
+    receptions. ``last_collision_s`` is the ``tx_start`` of the last frame
+    with a collided reception (None if none collided).
+
+    Raises
+    ------
+    ValueError
+        If ``tail_s`` is not positive.
+    """
+    if not tail_s > 0:
+        raise ValueError(f"tail_s must be > 0, got {tail_s!r}")
+    tx_start = radio["tx_start"].values
+    counts = frame_counts(radio)
+    start = max(0.0, duration_s - tail_s)
+    keep = tx_start >= start
+    delivered, collided, receptions = fractions(counts[keep].sum(axis=0))
+    hit = np.flatnonzero(counts[:, _COLLIDED] > 0)
+    return {
+        "tail_s": float(tail_s),
+        "tail_start_s": start,
+        "frames_tail": int(keep.sum()),
+        "receptions_tail": int(receptions),
+        "collisions_tail": int(counts[keep, _COLLIDED].sum()),
+        "delivered_fraction_tail": None if math.isnan(delivered) else float(delivered),
+        "collided_fraction_tail": None if math.isnan(collided) else float(collided),
+        "last_collision_s": float(tx_start[hit].max()) if hit.size else None,
+    }

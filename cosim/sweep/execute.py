@@ -32,7 +32,8 @@ from typing import TYPE_CHECKING, Any
 from tqdm import tqdm
 
 from cosim.analysis.summary import summarize
-from cosim.results import ResultError, check_result, read_attrs, read_provenance
+from cosim.analysis.windows import tail_metrics
+from cosim.results import ResultError, check_result, open_radio, read_attrs, read_provenance
 from cosim.runner import OutputError, check_output, run
 from cosim.sweep.spec import Sweep, SweepRun, build_config, flatten
 from cosim.sweep.table import rows, write_table
@@ -61,6 +62,7 @@ class RunTask:
     overrides: tuple[str, ...]
     out_dir: str
     argv: tuple[str, ...]
+    tail_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -96,7 +98,7 @@ def execute_run(task: RunTask) -> Outcome:
         if not _is_complete(final):
             loaded = build_config(task.config_text, task.config_source, task.overrides)
             run(loaded, Path(task.out_dir), force=final.exists(), progress=False, argv=task.argv)
-        record = _write_sidecar(final)
+        record = _write_sidecar(final, task.tail_s)
     except Exception as exc:  # a run that raises is a row of the table, not the end of the sweep
         return {"index": task.index, "status": "failed", "error": _error_text(exc)}
     return {"index": task.index, "status": "complete", "error": "", **record}
@@ -131,7 +133,7 @@ def run_sweep(sweep: Sweep, out_dir: str | Path, *, workers: int | None = None, 
     wall0 = time.perf_counter()
     runs_dir = Path(out_dir).absolute() / RUNS_DIR
     check_output(runs_dir / "probe.h5", force=True)
-    outcomes = _resume(sweep.runs, runs_dir)
+    outcomes = _resume(sweep.runs, runs_dir, sweep.spec.tail_s)
     n_skipped = len(outcomes)
     tasks = [_task(run_, sweep, runs_dir, argv) for run_ in sweep.runs if run_.index not in outcomes]
     with _dask_client(workers, scheduler, progress) if tasks else nullcontext() as client:
@@ -148,11 +150,15 @@ def run_sweep(sweep: Sweep, out_dir: str | Path, *, workers: int | None = None, 
 
 def _task(run_: SweepRun, sweep: Sweep, runs_dir: Path, argv: Sequence[str]) -> RunTask:
     return RunTask(run_.index, run_.name, sweep.base.text, str(sweep.base.path), run_.overrides,
-                   str(runs_dir), tuple(argv))
+                   str(runs_dir), tuple(argv), sweep.spec.tail_s)
 
 
-def _resume(runs: Iterable[SweepRun], runs_dir: Path) -> dict[int, Outcome]:
-    """Outcomes of runs already complete and summarised; refuses results of another config."""
+def _resume(runs: Iterable[SweepRun], runs_dir: Path, tail_s: float | None) -> dict[int, Outcome]:
+    """Outcomes of runs already complete and summarised; refuses results of another config.
+
+    A complete result whose stored summary is stale (another ``tail_s``) is
+    summarised again by its task, not run again.
+    """
     done, conflicts = {}, []
     for run_ in runs:
         final = runs_dir / run_.file_name
@@ -164,7 +170,7 @@ def _resume(runs: Iterable[SweepRun], runs_dir: Path) -> dict[int, Outcome]:
             conflicts.append(f"{final}: holds a result of another config than run {run_.index} of this sweep "
                              "(delete it or use another --out)")
             continue
-        record = _read_sidecar(final)
+        record = _read_sidecar(final, tail_s)
         if record is not None:
             done[run_.index] = {"index": run_.index, "status": "complete", "error": "", **record}
     if conflicts:
@@ -196,14 +202,19 @@ def _sidecar(final: Path) -> Path:
     return final.with_name(final.name.removesuffix(".h5") + ".summary.json")
 
 
-def _write_sidecar(final: Path) -> dict[str, Any]:
-    """Summarise ``final`` into its sidecar (atomically) and return the record."""
+def _write_sidecar(final: Path, tail_s: float | None) -> dict[str, Any]:
+    """Summarise ``final`` (and its last ``tail_s``) into its sidecar, atomically; return the record."""
     stat = final.stat()
+    attrs = read_attrs(final)
+    metrics = summarize(final)
+    if tail_s is not None:
+        metrics.update(tail_metrics(open_radio(final), float(attrs["duration_s"]), tail_s))
     record = {
         "result_size": stat.st_size,
         "result_mtime_ns": stat.st_mtime_ns,
-        "wall_time_s": float(read_attrs(final)["wall_time_s"]),
-        "metrics": summarize(final),
+        "tail_s": tail_s,
+        "wall_time_s": float(attrs["wall_time_s"]),
+        "metrics": metrics,
     }
     part = _sidecar(final).with_suffix(".json.part")
     part.write_text(json.dumps(record), encoding="utf-8")
@@ -211,14 +222,16 @@ def _write_sidecar(final: Path) -> dict[str, Any]:
     return {k: record[k] for k in ("wall_time_s", "metrics")}
 
 
-def _read_sidecar(final: Path) -> dict[str, Any] | None:
-    """The stored summary, if it belongs to the file as it is now."""
+def _read_sidecar(final: Path, tail_s: float | None) -> dict[str, Any] | None:
+    """The stored summary, if it belongs to the file as it is now and has the same tail."""
     try:
         record = json.loads(_sidecar(final).read_text(encoding="utf-8"))
         stat = final.stat()
     except (OSError, ValueError):
         return None
     if (record.get("result_size"), record.get("result_mtime_ns")) != (stat.st_size, stat.st_mtime_ns):
+        return None
+    if record.get("tail_s") != tail_s:
         return None
     return {k: record[k] for k in ("wall_time_s", "metrics")}
 

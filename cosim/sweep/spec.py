@@ -5,6 +5,7 @@ A sweep file names a base config and the keys to vary::
     base = "../smoke.toml"          # relative to the sweep file
     seed = 1                        # root of every run's seed
     replicates = 2                  # runs per grid point, each with its own seed
+    tail_s = 0.5                    # optional: channel metrics of each run's last 0.5 s
 
     [set]                           # fixed overrides for every run
     duration_s = 1.0
@@ -55,6 +56,8 @@ class SweepSpec(BaseModel):
     name: Annotated[str, Field(pattern=NAME_PATTERN)] | None = None
     seed: Annotated[int, Field(ge=0, lt=2**128)]
     replicates: Annotated[int, Field(ge=1, le=100_000)] = 1
+    # steady-state channel metrics over each run's last tail_s (cosim.analysis.windows.tail_metrics)
+    tail_s: Annotated[float, Field(gt=0)] | None = None
     fixed: dict[str, Any] = Field(default={}, alias="set")
     grid: dict[str, Axis] = {}
     zipped: list[dict[str, Axis]] = Field(default=[], alias="zip")
