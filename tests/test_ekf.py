@@ -17,6 +17,7 @@ from cosim.estimation.ekf import (ATT, POS, VEL, EkfParams, ReferenceEkf, joint_
 from cosim.estimation.imu import Imu, quat_exp, quat_multiply, rotation, skew, specific_force
 from cosim.estimation.lighthouse import (GATE_WINDOW_MIN, BaseStation, deck_sensors, gate_batch, sensor_positions,
                                          sweep_angles, to_rotor_frame)
+from cosim.estimation import kernels
 from cosim.estimation.lighthouse_estimator import LighthouseEstimator
 from cosim.results import open_dataset
 from cosim.state import FloatArray, Status, SwarmState
@@ -242,11 +243,12 @@ class _Harness:
     estimator, scheduled first, reads it at its next tick.
     """
 
-    def __init__(self, n: int, truth: Truth, seed: int = 1, **lighthouse: object) -> None:
+    def __init__(self, n: int, truth: Truth, seed: int = 1, compiled: bool | None = None,
+                 **lighthouse: object) -> None:
         cfg = SimConfig.model_validate({"estimator": {"model": "lighthouse_ekf", "lighthouse": lighthouse}})
         self.state, self.truth, self.env = SwarmState.empty(n), truth, simpy.Environment()
         self._write(0.0)
-        self.est = LighthouseEstimator(cfg, self.state, seed)
+        self.est = LighthouseEstimator(cfg, self.state, seed, compiled=compiled)
         self.est.attach(self.env)
         for i in range(n):
             self.state.set_status(i, Status.FLYING)
@@ -342,6 +344,28 @@ def test_only_flying_drones_are_updated_and_a_rejoining_drone_is_reset() -> None
     h.state.set_status(1, Status.FLYING)
     np.testing.assert_array_equal(h.est.position()[1], [0.5, 0.5, 0.0])  # reset at once, before any tick
     np.testing.assert_array_equal(h.est.P[1], np.diag(PARAMS.P0))
+
+
+@pytest.mark.skipif(not kernels.AVAILABLE, reason="numba is not installed")
+@pytest.mark.parametrize("lighthouse", [{}, {"sweep": {"geometry_error_m": 0.01, "geometry_error_rad": 0.002}}])
+def test_compiled_tick_equals_the_numpy_reference(lighthouse: dict[str, object]) -> None:
+    """The compiled kernels follow the reference through a wrong start, occlusion and a drone that stops flying."""
+    runs = []
+    for compiled in (False, True):
+        h = _Harness(4, _hover(4, spacing=0.3), compiled=compiled, **lighthouse)  # close: drones occlude
+        h.env.run(0.005)
+        h.est.position()
+        h.est.x[0, POS] += [0.3, -0.2, 0.1]
+        h.env.run(1.5)
+        h.state.set_status(2, Status.ABSENT)
+        h.env.run(2.5)
+        runs.append((h.est.x.copy(), h.est.P.copy(), h.est.q.copy(), h.est._innovation_n.copy(),
+                     h.est._window.copy()))
+    (x0, P0, q0, n0, w0), (x1, P1, q1, n1, w1) = runs
+    np.testing.assert_allclose(x1, x0, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(P1, P0, rtol=0, atol=1e-9 * np.abs(P0).max())  # cross terms cancel: absolute
+    np.testing.assert_allclose(q1, q0, rtol=0, atol=1e-10)
+    assert (n1 == n0).all() and (w1 == w0).all() and n0.min() > 0
 
 
 def test_estimates_are_reproducible_from_the_seed() -> None:

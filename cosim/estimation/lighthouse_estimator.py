@@ -32,11 +32,13 @@ import numpy as np
 import simpy
 
 from cosim.config.models import SimConfig
+from cosim.estimation import kernels
 from cosim.estimation.ekf import POS, VEL, EkfParams, SweepLinearization, joint_update, linearize, predict
 from cosim.estimation.imu import Imu, rotation
-from cosim.estimation.lighthouse import (GATE_WINDOW_MIN, BaseStation, deck_sensors, faces_deck, gate_batch,
-                                         in_field_of_view, occluded, perturbed, sensor_positions, sweep_angles,
-                                         to_rotor_frame)
+from cosim.estimation.lighthouse import (_GATE_ACCEPT, _GATE_WINDOW, GATE_UNIT_S, GATE_WINDOW_MAX, GATE_WINDOW_MIN,
+                                         MIN_Q_DENOMINATOR, TAN_TILTS, BaseStation, deck_sensors, faces_deck,
+                                         gate_batch, in_field_of_view, occluded, perturbed, sensor_positions,
+                                         sweep_angles, to_rotor_frame)
 from cosim.recorder import Variable
 from cosim.rng import stream
 from cosim.state import FloatArray, Status, SwarmState
@@ -52,12 +54,18 @@ class LighthouseEstimator:
     cfg : the run; ``cfg.estimator.lighthouse`` configures it all.
     state : the true swarm state (read only).
     entropy : root seed; streams ``estimator.imu`` and ``estimator.lighthouse.{geometry,phase,noise,throttle}``.
+    compiled : use the compiled kernels (:mod:`cosim.estimation.kernels`) for the
+        prediction and the sweep updates; default: when numba is installed. False runs
+        the NumPy reference (same streams, same numbers to rounding).
     """
 
-    def __init__(self, cfg: SimConfig, state: SwarmState, entropy: int) -> None:
+    def __init__(self, cfg: SimConfig, state: SwarmState, entropy: int, compiled: bool | None = None) -> None:
         lh = cfg.estimator.lighthouse
         n = state.n_agents
         self.state, self.cfg = state, lh
+        if compiled and not kernels.AVAILABLE:
+            raise ValueError("compiled=True needs numba, which is not installed")
+        self.compiled = kernels.AVAILABLE if compiled is None else compiled
         self.params = EkfParams.from_config(lh.ekf, cfg.dynamics.gravity_m_s2)
         self.stations = [BaseStation.from_config(b) for b in lh.base_stations]
         geometry = stream(entropy, "estimator.lighthouse.geometry")
@@ -181,7 +189,11 @@ class LighthouseEstimator:
                 if self._flying.any():
                     self._measure(station, self._believed[b], self._next_sweep_s[b], t, R_true)
                 self._next_sweep_s[b] += station.period_s
-        if self._flying.any():
+        if not self._flying.any():
+            return
+        if self.compiled:
+            kernels.predict(self.x, self.P, self.q, self.R, f, omega, self._flying, p.dt_s, p.gravity_m_s2, p.Q)
+        else:
             x, P, q, R = predict(self.x, self.P, self.q, f, omega, p)
             self._keep_flying(x, P, q, R)
 
@@ -204,6 +216,9 @@ class LighthouseEstimator:
         n = s.n_agents
         # where the drones were when the light passed (the last dynamics step ended at t)
         position = s.position - s.velocity * (t - t_sweep)
+        if self.compiled:
+            self._measure_compiled(station, believed, position, t_sweep, t, R_true)
+            return
         visible = self._flying & faces_deck(position, R_true, station)
         visible &= in_field_of_view(to_rotor_frame(position, station), sweep.horizontal_fov_rad,
                                     sweep.vertical_fov_rad)
@@ -229,6 +244,23 @@ class LighthouseEstimator:
         self._keep_flying(x, P, self.q)
         self._innovation_sq += (accept * y * y).sum(axis=1)
         self._innovation_n += accept.sum(axis=1)
+
+    def _measure_compiled(self, station: BaseStation, believed: BaseStation, position: FloatArray, t_sweep: float,
+                          t: float, R_true: FloatArray) -> None:
+        """:meth:`_measure` by the compiled kernels: the same draws in the same order."""
+        sweep, p, n = self.cfg.sweep, self.params, self.state.n_agents
+        occluder = sweep.occluder_radius_m if n > 1 else 0.0
+        visible = kernels.visible(position, R_true, self._flying, self._present, station.position, station.rotation,
+                                  0.5 * sweep.horizontal_fov_rad, 0.5 * sweep.vertical_fov_rad, occluder)
+        measured = self._throttle(visible, t_sweep)
+        if not measured.any():
+            return
+        noise = self._noise.normal(0.0, sweep.std_rad, (n, 2 * len(self.sensors)))
+        kernels.sweep_update(position, R_true, self.x, self.P, self.R, measured, noise, self.sensors,
+                             station.position, station.rotation, believed.position, believed.rotation, TAN_TILTS,
+                             MIN_Q_DENOMINATOR, p.gate_m, 1.0 / p.sweep_var_rad2, t, self._window, self._opening_s,
+                             _GATE_ACCEPT, _GATE_WINDOW, GATE_WINDOW_MIN, GATE_WINDOW_MAX - GATE_WINDOW_MIN + 1,
+                             GATE_UNIT_S, self._innovation_sq, self._innovation_n)
 
     def _throttle(self, sampled: np.ndarray, t: float) -> np.ndarray:
         """``lighthouse_throttle.c`` per drone: which of the ``sampled`` drones (n,) keep their sample."""

@@ -1,0 +1,354 @@
+"""Compiled per-drone loops of the Lighthouse EKF tick, equal to the NumPy reference to rounding.
+
+The NumPy functions of :mod:`cosim.estimation.ekf` and
+:mod:`cosim.estimation.lighthouse` are the reference: at a handful of drones
+their cost is the ~100 NumPy calls per tick, not the arithmetic. These
+kernels do the same maths drone by drone in one compiled call (numba) and are
+tested against the reference (``tests/test_ekf.py``). Random draws stay in
+NumPy, in the reference's order, so both paths consume the same streams.
+
+When numba is not installed, :data:`AVAILABLE` is False and the estimator
+uses the reference.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+try:
+    import numba
+except ImportError:  # pragma: no cover - depends on the environment
+    numba = None
+
+AVAILABLE = numba is not None
+
+
+def _jit(fn: Callable[..., Any]) -> Callable[..., Any]:
+    return numba.njit(cache=True, nogil=True)(fn) if numba is not None else fn
+
+
+@_jit
+def _quat_mul(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+    """Hamilton product ``a (x) b`` of (4,) quaternions into ``out`` (may not alias)."""
+    out[0] = a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3]
+    out[1] = a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2]
+    out[2] = a[0] * b[2] + a[2] * b[0] + a[3] * b[1] - a[1] * b[3]
+    out[3] = a[0] * b[3] + a[3] * b[0] + a[1] * b[2] - a[2] * b[1]
+
+
+@_jit
+def _quat_exp(t0: float, t1: float, t2: float, out: np.ndarray) -> None:
+    """Unit quaternion of the rotation vector (t0, t1, t2), as :func:`cosim.estimation.imu.quat_exp`."""
+    half = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2) * 0.5
+    h = max(half, 1e-300)
+    k = math.sin(h) / h * 0.5
+    out[0] = math.cos(half)
+    out[1], out[2], out[3] = t0 * k, t1 * k, t2 * k
+
+
+@_jit
+def _rotation(q: np.ndarray, R: np.ndarray) -> None:
+    """Rotation matrix (3, 3) of the unit quaternion ``q`` into ``R``."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    R[0, 0] = w * w + x * x - y * y - z * z
+    R[0, 1] = 2.0 * x * y - 2.0 * w * z
+    R[0, 2] = 2.0 * x * z + 2.0 * w * y
+    R[1, 0] = 2.0 * x * y + 2.0 * w * z
+    R[1, 1] = w * w - x * x + y * y - z * z
+    R[1, 2] = 2.0 * y * z - 2.0 * w * x
+    R[2, 0] = 2.0 * x * z - 2.0 * w * y
+    R[2, 1] = 2.0 * y * z + 2.0 * w * x
+    R[2, 2] = w * w - x * x - y * y + z * z
+
+
+@_jit
+def _skew(v0: float, v1: float, v2: float, S: np.ndarray) -> None:
+    S[0, 0], S[0, 1], S[0, 2] = 0.0, -v2, v1
+    S[1, 0], S[1, 1], S[1, 2] = v2, 0.0, -v0
+    S[2, 0], S[2, 1], S[2, 2] = -v1, v0, 0.0
+
+
+@_jit
+def predict(x: np.ndarray, P: np.ndarray, q: np.ndarray, R: np.ndarray, f: np.ndarray, omega: np.ndarray,
+            flying: np.ndarray, dt: float, gravity: float, Q: np.ndarray) -> None:
+    """:func:`cosim.estimation.ekf.predict` for the ``flying`` drones, in place on ``x, P, q, R``.
+
+    Shapes: x (n, 9), P (n, 9, 9), q (n, 4), R (n, 3, 3), f and omega (n, 3), flying (n,), Q (9,).
+    """
+    n = x.shape[0]
+    e = np.empty(4)
+    q0 = np.empty(4)
+    q1 = np.empty(4)
+    R1 = np.empty((3, 3))
+    F = np.empty((9, 9))
+    FP = np.empty((9, 9))
+    S = np.empty((3, 3))
+    A = np.empty((3, 3))
+    Fa = np.empty((9, 3))
+    for i in range(n):
+        if not flying[i]:
+            continue
+        d0, d1, d2 = x[i, 6], x[i, 7], x[i, 8]
+        folded = d0 != 0.0 or d1 != 0.0 or d2 != 0.0
+        if folded:
+            _quat_exp(d0, d1, d2, e)
+            _quat_mul(q[i], e, q0)
+        else:
+            q0[:] = q[i]
+        _quat_exp(omega[i, 0] * dt, omega[i, 1] * dt, omega[i, 2] * dt, e)
+        _quat_mul(q0, e, q1)
+        _rotation(q1, R1)
+        a = np.empty(3)
+        for r in range(3):
+            a[r] = R1[r, 0] * f[i, 0] + R1[r, 1] * f[i, 1] + R1[r, 2] * f[i, 2]
+        a[2] -= gravity
+        for k in range(3):
+            x[i, k] += x[i, 3 + k] * dt + a[k] * (0.5 * dt * dt)
+            x[i, 3 + k] += a[k] * dt
+            x[i, 6 + k] = 0.0
+        q[i] = q1
+        R[i] = R1
+        # F: identity, dt on (pos, vel), -R [f]x (dt^2/2, dt) on (pos|vel, att), -[omega dt]x on (att, att)
+        F[:] = 0.0
+        for k in range(9):
+            F[k, k] = 1.0
+        for k in range(3):
+            F[k, 3 + k] = dt
+        _skew(-f[i, 0], -f[i, 1], -f[i, 2], S)
+        for r in range(3):
+            for c in range(3):
+                da = R1[r, 0] * S[0, c] + R1[r, 1] * S[1, c] + R1[r, 2] * S[2, c]
+                F[r, 6 + c] = da * (0.5 * dt * dt)
+                F[3 + r, 6 + c] = da * dt
+        _skew(omega[i, 0] * dt, omega[i, 1] * dt, omega[i, 2] * dt, S)
+        for r in range(3):
+            for c in range(3):
+                F[6 + r, 6 + c] -= S[r, c]
+        if folded:
+            _skew(0.5 * d0, 0.5 * d1, 0.5 * d2, S)
+            for r in range(3):
+                for c in range(3):
+                    A[r, c] = (1.0 if r == c else 0.0) - S[r, c] + 0.5 * (
+                        S[r, 0] * S[0, c] + S[r, 1] * S[1, c] + S[r, 2] * S[2, c])
+            for r in range(9):
+                for c in range(3):
+                    Fa[r, c] = F[r, 6] * A[0, c] + F[r, 7] * A[1, c] + F[r, 8] * A[2, c]
+            F[:, 6:] = Fa
+        Pi = P[i]
+        for r in range(9):
+            for c in range(9):
+                acc = 0.0
+                for k in range(9):
+                    acc += F[r, k] * Pi[k, c]
+                FP[r, c] = acc
+        for r in range(9):
+            for c in range(9):
+                acc = 0.0
+                for k in range(9):
+                    acc += FP[r, k] * F[c, k]
+                Pi[r, c] = acc
+        for k in range(9):
+            Pi[k, k] += Q[k]
+        _condition(Pi)
+
+
+@_jit
+def _condition(P: np.ndarray) -> None:
+    """Symmetrise, bound by 100 and floor the variances at 1e-6, in place (9, 9)."""
+    for r in range(9):
+        for c in range(r, 9):
+            v = min(0.5 * (P[r, c] + P[c, r]), 100.0)
+            P[r, c] = v
+            P[c, r] = v
+        P[r, r] = max(P[r, r], 1e-6)
+
+
+@_jit
+def visible(position: np.ndarray, R: np.ndarray, flying: np.ndarray, present: np.ndarray,
+            station_position: np.ndarray, station_rotation: np.ndarray, half_hfov: float, half_vfov: float,
+            occluder_radius: float) -> np.ndarray:
+    """Which flying drones see the station: deck facing it, in its field of view, not occluded; (n,) bool.
+
+    As :func:`~cosim.estimation.lighthouse.faces_deck`, :func:`~cosim.estimation.lighthouse.in_field_of_view`
+    and :func:`~cosim.estimation.lighthouse.occluded` (skipped when ``occluder_radius`` is 0).
+    """
+    n = position.shape[0]
+    out = np.zeros(n, dtype=np.bool_)
+    v = np.empty((n, 3))
+    d = np.empty(n)
+    for i in range(n):
+        for k in range(3):
+            v[i, k] = position[i, k] - station_position[k]
+        d[i] = math.sqrt(v[i, 0] * v[i, 0] + v[i, 1] * v[i, 1] + v[i, 2] * v[i, 2])
+    rr = occluder_radius * occluder_radius
+    for i in range(n):
+        if not flying[i]:
+            continue
+        if -(v[i, 0] * R[i, 0, 2] + v[i, 1] * R[i, 1, 2] + v[i, 2] * R[i, 2, 2]) <= 0.0:
+            continue
+        lx = v[i, 0] * station_rotation[0, 0] + v[i, 1] * station_rotation[1, 0] + v[i, 2] * station_rotation[2, 0]
+        ly = v[i, 0] * station_rotation[0, 1] + v[i, 1] * station_rotation[1, 1] + v[i, 2] * station_rotation[2, 1]
+        lz = v[i, 0] * station_rotation[0, 2] + v[i, 1] * station_rotation[1, 2] + v[i, 2] * station_rotation[2, 2]
+        if abs(math.atan2(ly, lx)) > half_hfov or abs(math.atan2(lz, math.hypot(lx, ly))) > half_vfov:
+            continue
+        blocked = False
+        if occluder_radius > 0.0:
+            for j in range(n):
+                if j == i or not present[j]:
+                    continue
+                along = (v[i, 0] * v[j, 0] + v[i, 1] * v[j, 1] + v[i, 2] * v[j, 2]) / d[i]
+                if along > 0.0 and along < d[i] and d[j] * d[j] - along * along < rr:
+                    blocked = True
+                    break
+        out[i] = not blocked
+    return out
+
+
+@_jit
+def _sensor_local(p: np.ndarray, R: np.ndarray, s: np.ndarray, station_position: np.ndarray,
+                  station_rotation: np.ndarray, out: np.ndarray) -> None:
+    """Rotor-frame position (3,) of the body-frame sensor ``s`` of a drone at ``p`` with attitude ``R``."""
+    w0 = p[0] + R[0, 0] * s[0] + R[0, 1] * s[1] + R[0, 2] * s[2] - station_position[0]
+    w1 = p[1] + R[1, 0] * s[0] + R[1, 1] * s[1] + R[1, 2] * s[2] - station_position[1]
+    w2 = p[2] + R[2, 0] * s[0] + R[2, 1] * s[1] + R[2, 2] * s[2] - station_position[2]
+    for k in range(3):
+        out[k] = w0 * station_rotation[0, k] + w1 * station_rotation[1, k] + w2 * station_rotation[2, k]
+
+
+@_jit
+def sweep_update(position: np.ndarray, R_true: np.ndarray, x: np.ndarray, P: np.ndarray, R_est: np.ndarray,
+                 measured: np.ndarray, noise: np.ndarray, sensors: np.ndarray, true_position: np.ndarray,
+                 true_rotation: np.ndarray, believed_position: np.ndarray, believed_rotation: np.ndarray,
+                 tan_tilts: np.ndarray, min_q_den: float, gate_m: float, weight: float, now_s: float,
+                 window: np.ndarray, opening_s: np.ndarray, gate_accept: np.ndarray, gate_window: np.ndarray,
+                 window_min: int, n_windows: int, gate_unit_s: float, innovation_sq: np.ndarray,
+                 innovation_n: np.ndarray) -> None:
+    """One base-station sample for the ``measured`` drones, in place: gate, joint update, statistics.
+
+    As ``LighthouseEstimator._measure`` after the throttle: the deck's true angles
+    from ``true_*`` plus ``noise`` (n, 8) against the prediction at the estimate from
+    ``believed_*``; the outlier gate by the tables of
+    :func:`~cosim.estimation.lighthouse.gate_batch`; one
+    :func:`~cosim.estimation.ekf.joint_update`.
+    """
+    n = x.shape[0]
+    n_sensors = sensors.shape[0]
+    m = 2 * n_sensors
+    loc = np.empty(3)
+    true = np.empty(3)
+    y = np.empty(m)
+    H = np.empty((m, 3))
+    W = np.empty(m)
+    rdist = np.empty(m)
+    okk = np.empty(m, dtype=np.bool_)
+    work = np.empty((9, 16))
+    for i in range(n):
+        if not measured[i]:
+            continue
+        for s in range(n_sensors):
+            _sensor_local(position[i], R_true[i], sensors[s], true_position, true_rotation, true)
+            r_true = math.sqrt(true[0] * true[0] + true[1] * true[1])
+            az_true = math.atan2(true[1], true[0])
+            _sensor_local(x[i, 0:3], R_est[i], sensors[s], believed_position, believed_rotation, loc)
+            lx, ly, lz = loc[0], loc[1], loc[2]
+            r2 = lx * lx + ly * ly
+            r = math.sqrt(r2)
+            az = math.atan2(ly, lx)
+            for k in range(2):
+                j = 2 * s + k
+                alpha_true = az_true + math.asin(min(max(true[2] * tan_tilts[k] / r_true, -1.0), 1.0))
+                z_tan = lz * tan_tilts[k]
+                alpha = az + math.asin(min(max(z_tan / r, -1.0), 1.0))
+                q_den = r2 - z_tan * z_tan
+                okk[j] = q_den > min_q_den
+                Qk = tan_tilts[k] / math.sqrt(max(q_den, min_q_den))
+                zQ = lz * Qk
+                g0, g1, g2 = (-ly - lx * zQ) / r2, (lx - ly * zQ) / r2, Qk
+                for c in range(3):  # the gradient back to the world frame
+                    H[j, c] = g0 * believed_rotation[c, 0] + g1 * believed_rotation[c, 1] + g2 * believed_rotation[c, 2]
+                y[j] = alpha_true + noise[i, j] - alpha
+                rdist[j] = r
+        # the outlier gate: one table lookup
+        pattern = 0
+        for j in range(m):
+            if abs(rdist[j] * y[j]) < gate_m:
+                pattern += 1 << j
+        row = (n_windows if now_s < opening_s[i] else 0) + (window[i] - window_min)
+        window[i] = gate_window[row, pattern]
+        opening_s[i] = now_s + window[i] * gate_unit_s
+        fused = 0
+        for j in range(m):
+            W[j] = weight if (gate_accept[row, pattern, j] and okk[j]) else 0.0
+            if W[j] != 0.0:
+                innovation_sq[i] += y[j] * y[j]
+                fused += 1
+        innovation_n[i] += fused
+        if fused:  # with no angle the update changes nothing
+            _joint_update(x[i], P[i], y, H, W, work)
+
+
+@_jit
+def _joint_update(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, W: np.ndarray,
+                  work: np.ndarray) -> None:
+    """:func:`cosim.estimation.ekf.joint_update` for one drone, in place on ``x`` (9,) and ``P`` (9, 9).
+
+    ``work`` (9, 16) is scratch space.
+    """
+    m = y.shape[0]
+    Ab, M, N = work[:3, :4], work[3:6, :3], work[6:9, :3]
+    K, NAb = work[:3, 4:7], work[3:6, 4:8]
+    PH, G = work[:, 8:11], work[:, 11:14]
+    for r in range(3):
+        for c in range(3):
+            acc = 0.0
+            for j in range(m):
+                acc += H[j, r] * W[j] * H[j, c]
+            Ab[r, c] = acc
+        acc = 0.0
+        for j in range(m):
+            acc += H[j, r] * W[j] * y[j]
+        Ab[r, 3] = acc
+    for r in range(9):
+        for c in range(3):
+            PH[r, c] = P[r, c]
+    # N = (I + A P_pp)^-1 by the adjugate
+    for r in range(3):
+        for c in range(3):
+            M[r, c] = (1.0 if r == c else 0.0) + Ab[r, 0] * PH[0, c] + Ab[r, 1] * PH[1, c] + Ab[r, 2] * PH[2, c]
+    inv = 1.0 / (M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1]) - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
+                 + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0]))
+    N[0, 0] = (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1]) * inv
+    N[0, 1] = (M[0, 2] * M[2, 1] - M[0, 1] * M[2, 2]) * inv
+    N[0, 2] = (M[0, 1] * M[1, 2] - M[0, 2] * M[1, 1]) * inv
+    N[1, 0] = (M[1, 2] * M[2, 0] - M[1, 0] * M[2, 2]) * inv
+    N[1, 1] = (M[0, 0] * M[2, 2] - M[0, 2] * M[2, 0]) * inv
+    N[1, 2] = (M[0, 2] * M[1, 0] - M[0, 0] * M[1, 2]) * inv
+    N[2, 0] = (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0]) * inv
+    N[2, 1] = (M[0, 1] * M[2, 0] - M[0, 0] * M[2, 1]) * inv
+    N[2, 2] = (M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]) * inv
+    for r in range(3):
+        for c in range(4):
+            NAb[r, c] = N[r, 0] * Ab[0, c] + N[r, 1] * Ab[1, c] + N[r, 2] * Ab[2, c]
+    for r in range(3):  # K = N A N^T
+        for c in range(3):
+            K[r, c] = NAb[r, 0] * N[c, 0] + NAb[r, 1] * N[c, 1] + NAb[r, 2] * N[c, 2]
+    for r in range(9):
+        x[r] += PH[r, 0] * NAb[0, 3] + PH[r, 1] * NAb[1, 3] + PH[r, 2] * NAb[2, 3]
+        for c in range(3):
+            G[r, c] = PH[r, 0] * NAb[0, c] + PH[r, 1] * NAb[1, c] + PH[r, 2] * NAb[2, c]
+    # T = P - G P_p: (in place), then P = T - T_:p G^T + P_:p K P_:p^T
+    for c in range(9):
+        p0, p1, p2 = P[0, c], P[1, c], P[2, c]
+        for r in range(9):
+            P[r, c] -= G[r, 0] * p0 + G[r, 1] * p1 + G[r, 2] * p2
+    for r in range(9):
+        t0, t1, t2 = P[r, 0], P[r, 1], P[r, 2]
+        k0 = PH[r, 0] * K[0, 0] + PH[r, 1] * K[1, 0] + PH[r, 2] * K[2, 0]
+        k1 = PH[r, 0] * K[0, 1] + PH[r, 1] * K[1, 1] + PH[r, 2] * K[2, 1]
+        k2 = PH[r, 0] * K[0, 2] + PH[r, 1] * K[1, 2] + PH[r, 2] * K[2, 2]
+        for c in range(9):
+            P[r, c] += k0 * PH[c, 0] + k1 * PH[c, 1] + k2 * PH[c, 2] - (t0 * G[c, 0] + t1 * G[c, 1] + t2 * G[c, 2])
