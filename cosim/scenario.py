@@ -70,6 +70,9 @@ class InitialConditions:
     psi : ndarray, shape (n,), rad, hidden-phase (transmit) offsets.
     frequency_hz : ndarray, shape (n,), natural frequencies of theta.
     tx_period_s : ndarray, shape (n,), transmit periods.
+    clock_drift_ppm : ndarray, shape (n,), each drone's crystal error: its
+        frequency is ``(1 + drift 1e-6)`` times and its transmit period
+        ``1 / (1 + drift 1e-6)`` times the nominal (both already applied above).
     joins : the join events with their drawn values, in time order.
     """
 
@@ -78,6 +81,7 @@ class InitialConditions:
     psi: FloatArray
     frequency_hz: FloatArray
     tx_period_s: FloatArray
+    clock_drift_ppm: FloatArray
     joins: list[JoinSpec]
 
 
@@ -99,8 +103,11 @@ def initial_conditions(cfg: SimConfig, entropy: int) -> InitialConditions:
     if cfg.firmware.tx_schedule == TxSchedule.PERIODIC_RANDOM:
         spread = cfg.firmware.tx_period_spread
         period *= 1.0 + stream(entropy, "scenario.tx_period").uniform(-spread, spread, n)
+    # One oscillator clocks both phases, so its error scales theta's rate and the TX period alike.
+    drift = stream(entropy, "scenario.clock_drift").normal(0.0, osc.clock_drift_ppm, n)
+    rate = 1.0 + 1e-6 * drift
     joins = _draw_joins(cfg, ids, stream(entropy, "scenario.join"))
-    return InitialConditions(position, theta, psi, frequency, period, joins)
+    return InitialConditions(position, theta, psi, frequency * rate, period / rate, drift, joins)
 
 
 def _draw_joins(cfg: SimConfig, ids: list[str], rng: np.random.Generator) -> list[JoinSpec]:
