@@ -70,7 +70,8 @@ def add_commands(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace, _argv: list[str]) -> int:
     """Check, print and (unless ``--dry-run``) fly; returns the exit code."""
-    from cosim.hw.plan import Envelope, PlanError, check_plan, load_envelope, read_plan
+    from cosim.hw.plan import PlanError, read_plan
+    from cosim.hw.safety import Envelope, check_plan, load_envelope
     from cosim.results import ResultError
 
     settings = _settings(args)
@@ -156,7 +157,7 @@ def _fit(plan: Any, envelope: Any, tolerance_m: float) -> tuple[Any, list[str]]:
     """The Poly4D fit and what is wrong with it (too large an error, envelope breaches of the fitted path)."""
     import numpy as np
 
-    from cosim.hw.plan import check_trajectory
+    from cosim.hw.safety import check_trajectory
     from cosim.hw.poly import MAX_PIECES, fit_plan
 
     fit = fit_plan(plan, tolerance_m=tolerance_m)

@@ -29,7 +29,8 @@ import pytest
 
 from cosim.cli import main as cosim_main
 from cosim.cli_replay import EXIT_FLIGHT_ABORTED, EXIT_NO_CFLIB, EXIT_UNSAFE_PLAN, add_commands
-from cosim.hw.plan import Envelope, FlightPlan, PlanError, check_plan, load_envelope, make_plan, read_plan
+from cosim.hw.plan import FlightPlan, PlanError, make_plan, read_plan
+from cosim.hw.safety import Envelope, check_plan, load_envelope
 from cosim.hw.poly import MAX_PIECES, PIECE_BYTES, TRAJECTORY_MEMORY_BYTES, fit_plan, pack_pieces
 from cosim.hw.replay import SCHEDULE_MESSAGE, schedule_message, stream_setpoints
 from cosim.results import open_dataset
@@ -55,10 +56,15 @@ def _hang_guard() -> Iterator[None]:
 
 @pytest.fixture(scope="module")
 def results(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """Simulated results: the full n5_quincunx run, a 6 s one, and a 5 s run of 3 drones on a circle."""
+    """Simulated results: the full n5_quincunx run, a 60 s and a 6 s one, and a 5 s run of 3 drones on a circle.
+
+    The full 90 s run moves too much for 31 Poly4D pieces at 1 cm (trajectory
+    mode refuses it and names --mode stream); the 60 s one fits.
+    """
     out = tmp_path_factory.mktemp("replay_results")
     runs = {
         "n5": ["--set", "name=n5"],
+        "n5_60": ["--duration", "60", "--set", "name=n5_60"],
         "n5_short": ["--duration", "6", "--set", "name=n5_short", "--set", "takeoff.landing_s=0.0"],
         "c3": ["--duration", "5", "--set", "name=c3", "--set", "formation.kind=circle",
                "--set", "formation.count=3", "--set", "takeoff.landing_s=0.0"],
@@ -149,7 +155,10 @@ def test_plan_starts_after_the_simulated_takeoff(results: dict[str, Path]) -> No
 def test_plan_ends_where_the_simulated_landing_starts(results: dict[str, Path]) -> None:
     """The main experiment lands in its last 3 s; replay lands the drones itself, so the plan stops there."""
     plan = read_plan(results["n5"])
-    assert plan.sim_start_s + plan.duration_s == pytest.approx(57.0, abs=0.051)
+    with h5py.File(results["n5"]) as f:
+        run_s, landing_start_s = float(f.attrs["duration_s"]), float(f.attrs["landing_start_s"])
+    assert landing_start_s == pytest.approx(run_s - 3.0)
+    assert plan.sim_start_s + plan.duration_s == pytest.approx(landing_start_s, abs=0.051)
     assert plan.position[-1, :, 2].min() > 0.9
 
 
@@ -219,7 +228,7 @@ def test_envelope_file(tmp_path: Path) -> None:
 
 
 def test_poly4d_fit_fits_the_memory_and_reports_its_error(results: dict[str, Path]) -> None:
-    plan = read_plan(results["n5"])
+    plan = read_plan(results["n5_60"])
     fit = fit_plan(plan)
     assert fit.n_pieces <= MAX_PIECES == 31 and fit.n_bytes == fit.n_pieces * PIECE_BYTES <= TRAJECTORY_MEMORY_BYTES
     assert np.all(fit.max_error_m <= 0.01)
@@ -271,7 +280,7 @@ def test_dry_run_prints_the_plan_without_importing_cflib(results: dict[str, Path
         "from cosim.cli_replay import add_commands\n"
         "parser = argparse.ArgumentParser()\n"
         "add_commands(parser.add_subparsers(dest='command'))\n"
-        f"args = parser.parse_args(['replay', {str(results['n5'])!r}, '--dry-run', '--mode', 'trajectory'])\n"
+        f"args = parser.parse_args(['replay', {str(results['n5_60'])!r}, '--dry-run', '--mode', 'trajectory'])\n"
         "rc = args.handler(args, [])\n"
         "assert 'cflib' not in sys.modules, 'cflib was imported'\n"
         "sys.exit(rc)\n"
