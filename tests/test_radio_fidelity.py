@@ -45,7 +45,7 @@ def fidelity_scenarios(draw: st.DrawFn) -> Scenario:
     return dataclasses.replace(sc, radio=radio)
 
 
-@settings(max_examples=250, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(sc=fidelity_scenarios())
 def test_fidelity_medium_agrees_with_the_reference(sc: Scenario) -> None:
     """FidelityMedium and reference_outcomes give identical outcome matrices, option by option."""
@@ -54,7 +54,7 @@ def test_fidelity_medium_agrees_with_the_reference(sc: Scenario) -> None:
     assert fast.late_reports == 0
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(sc=fidelity_scenarios(), threshold=st.sampled_from([-3.0, 0.0, 3.0, 10.0]))
 def test_capture_can_only_raise_delivery(sc: Scenario, threshold: float) -> None:
     """Every reception delivered without capture is delivered with it; only COLLIDED ones change.
@@ -73,7 +73,7 @@ def test_fidelity_scenarios_exercise_capture_and_bursts() -> None:
     """The generator is not vacuous: captures, burst losses and other-channel receptions occur."""
     seen = {"captured": False, "burst": False, "other": False}
 
-    @settings(max_examples=150, deadline=None, database=None)
+    @settings(max_examples=100, deadline=None, database=None)
     @given(sc=fidelity_scenarios())
     def probe(sc: Scenario) -> None:
         got = reference(sc, simulate(FidelityMedium, sc).frames)

@@ -41,10 +41,11 @@ from cosim.config.models import RadioConfig
 from cosim.radio.culling import Neighbours
 from cosim.radio.links import (
     GilbertElliottLinks,
+    ShadowingCache,
     assign_channels,
-    link_budget,
+    link_audible,
+    link_power_mw,
     max_audible_range_m,
-    shadowing_db,
     squared_lengths,
     substream,
 )
@@ -88,7 +89,7 @@ class FidelityMedium(PhysicalMedium):
         super().__init__(env, radio, state, rng)
         n = self._n
         self.channel = assign_channels(radio, n, substream(rng, "channels"))
-        self._shadow_seed = int(substream(rng, "shadowing").integers(2**63))
+        self._shadowing = ShadowingCache(int(substream(rng, "shadowing").integers(2**63)), n, radio)
         ge = radio.gilbert_elliott
         self._ge = None if ge is None else GilbertElliottLinks(ge, n, substream(rng, "gilbert_elliott"))
         thr = radio.capture_threshold_db
@@ -120,8 +121,8 @@ class FidelityMedium(PhysicalMedium):
         ch = self.channel
         same = cand[(ch[cand] == ch[sender]) & (cand != sender)]
         d2 = squared_lengths(state.position, sender, same)
-        shadow = shadowing_db(self._shadow_seed, sender, same, self._env.now, self._radio)
-        audible, power = link_budget(d2, shadow, self._radio)
+        shadow = self._shadowing.at(sender, same, self._env.now)
+        audible = link_audible(d2, shadow, self._radio)
         heard = same[audible]
         collides = np.zeros(self._n, dtype=np.int8)
         collides[heard] = 1
@@ -131,7 +132,7 @@ class FidelityMedium(PhysicalMedium):
         power_row = None
         if self._capture is not None:
             power_row = np.zeros(self._n)
-            power_row[heard] = power[audible]
+            power_row[heard] = link_power_mw(d2[audible], shadow[audible], self._radio)
         row = base, collides, LinkRow(heard, power_row)
         if self._cache_rows:
             self._rows[sender] = row

@@ -86,23 +86,65 @@ def _unit_normal(seed: int, link: NDArray[np.uint64], knot: NDArray[np.uint64]) 
     return np.clip(z, -SHADOW_CLIP, SHADOW_CLIP)
 
 
+def _knots(seed: int, a: int, b: IntArray, knot: int) -> FloatArray:
+    """Unit normals of the links ``{a, b[i]}`` at one knot (symmetric in a, b)."""
+    lo, hi = np.minimum(a, b).astype(np.uint64), np.maximum(a, b).astype(np.uint64)
+    return _unit_normal(seed, (lo << np.uint64(32)) | hi, np.full(len(b), knot, dtype=np.uint64))
+
+
+def _knot_position(t: float, tau: float) -> tuple[int, float]:
+    """Knot index ``k`` before ``t`` and the fraction ``u`` of the way to the next."""
+    x = t / tau
+    k = int(np.floor(x))
+    return k, x - k
+
+
+def _between(z0: FloatArray, z1: FloatArray, u: float, sigma: float) -> FloatArray:
+    """``sigma`` times the variance-preserving blend of two knots' unit normals."""
+    out: FloatArray = sigma * (((1.0 - u) * z0 + u * z1) / np.sqrt((1.0 - u) ** 2 + u**2))
+    return out
+
+
 def shadowing_db(seed: int, a: int, b: IntArray, t: float, radio: RadioConfig) -> FloatArray:
     """Shadowing of the links ``{a, b[i]}`` at time ``t``, shape like ``b``, dB (symmetric in a, b)."""
-    if radio.shadowing_sigma_db == 0.0:
+    sigma, tau = radio.shadowing_sigma_db, radio.shadowing_coherence_s
+    if sigma == 0.0:
         return np.zeros(len(b))
-    lo, hi = np.minimum(a, b).astype(np.uint64), np.maximum(a, b).astype(np.uint64)
-    link = (lo << np.uint64(32)) | hi
-    tau = radio.shadowing_coherence_s
     if tau is None:
-        z = _unit_normal(seed, link, np.zeros(len(b), dtype=np.uint64))
-    else:
-        x = t / tau
-        k = np.floor(x)
-        u = x - k
-        knot = np.full(len(b), int(k), dtype=np.uint64)
-        z0, z1 = _unit_normal(seed, link, knot), _unit_normal(seed, link, knot + np.uint64(1))
-        z = ((1.0 - u) * z0 + u * z1) / np.sqrt((1.0 - u) ** 2 + u**2)
-    return radio.shadowing_sigma_db * z
+        out: FloatArray = sigma * _knots(seed, a, b, 0)
+        return out
+    k, u = _knot_position(t, tau)
+    return _between(_knots(seed, a, b, k), _knots(seed, a, b, k + 1), u, sigma)
+
+
+class ShadowingCache:
+    """:func:`shadowing_db` for every receiver of a sender, with the hashes cached per sender.
+
+    Static shadowing hashes a sender's row once; varying shadowing once per
+    knot interval. The values are bit for bit those of :func:`shadowing_db`.
+    Memory: up to two (n,) float rows per sender.
+    """
+
+    def __init__(self, seed: int, n_agents: int, radio: RadioConfig) -> None:
+        self._seed, self._radio = seed, radio
+        self._everyone = np.arange(n_agents)
+        self._rows: dict[int, tuple[int, FloatArray, FloatArray]] = {}
+
+    def at(self, sender: int, receivers: IntArray, t: float) -> FloatArray:
+        """Shadowing of ``sender -> receivers`` at ``t``, dB."""
+        sigma, tau = self._radio.shadowing_sigma_db, self._radio.shadowing_coherence_s
+        if sigma == 0.0:
+            return np.zeros(len(receivers))
+        k, u = (0, 0.0) if tau is None else _knot_position(t, tau)
+        row = self._rows.get(sender)
+        if row is None or row[0] != k:
+            z0 = sigma * _knots(self._seed, sender, self._everyone, 0) if tau is None else (
+                _knots(self._seed, sender, self._everyone, k))
+            z1 = z0 if tau is None else _knots(self._seed, sender, self._everyone, k + 1)
+            row = self._rows[sender] = (k, z0, z1)
+        if tau is None:
+            return row[1][receivers]
+        return _between(row[1][receivers], row[2][receivers], u, sigma)
 
 
 def max_audible_range_m(radio: RadioConfig) -> float:
@@ -113,6 +155,8 @@ def max_audible_range_m(radio: RadioConfig) -> float:
 
 def link_budget(d2: FloatArray, shadow_db: FloatArray, radio: RadioConfig) -> tuple[BoolArray, FloatArray]:
     """Audibility and received power of links of squared length ``d2`` with shadowing ``shadow_db``.
+
+    (:func:`link_audible` and :func:`link_power_mw` give each alone.)
 
     Parameters
     ----------
@@ -129,13 +173,23 @@ def link_budget(d2: FloatArray, shadow_db: FloatArray, radio: RadioConfig) -> tu
     power_mw : shape (k,), mW
         ``P_rx`` of the log-distance model plus shadowing.
     """
+    return link_audible(d2, shadow_db, radio), link_power_mw(d2, shadow_db, radio)
+
+
+def link_audible(d2: FloatArray, shadow_db: FloatArray, radio: RadioConfig) -> BoolArray:
+    """``P_rx >= sensitivity`` for links of squared length ``d2`` (see :func:`link_budget`)."""
     d0 = radio.reference_distance_m
-    n10 = 10.0 * radio.path_loss_exponent
     margin = (radio.tx_power_dbm - radio.reference_loss_db - radio.effective_sensitivity_dbm) + shadow_db
-    audible = (margin >= 0) & (d2 <= (d0 * 10.0 ** (margin / n10)) ** 2)
-    loss = radio.reference_loss_db + 0.5 * n10 * np.log10(np.maximum(d2, d0 * d0) / (d0 * d0))
+    audible: BoolArray = (margin >= 0) & (d2 <= (d0 * 10.0 ** (margin / (10.0 * radio.path_loss_exponent))) ** 2)
+    return audible
+
+
+def link_power_mw(d2: FloatArray, shadow_db: FloatArray, radio: RadioConfig) -> FloatArray:
+    """Received power of links of squared length ``d2``, mW (see :func:`link_budget`)."""
+    d0 = radio.reference_distance_m
+    loss = radio.reference_loss_db + 5.0 * radio.path_loss_exponent * np.log10(np.maximum(d2, d0 * d0) / (d0 * d0))
     power_mw: FloatArray = 10.0 ** ((radio.tx_power_dbm - loss + shadow_db) / 10.0)
-    return audible, power_mw
+    return power_mw
 
 
 def squared_lengths(position: FloatArray, sender: int, receivers: IntArray) -> FloatArray:
