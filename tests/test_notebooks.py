@@ -50,7 +50,8 @@ def inject(nb: nbformat.NotebookNode, parameters: dict[str, object]) -> None:
 
 
 def test_there_are_notebooks() -> None:
-    assert {nb.stem for nb in NOTEBOOKS} >= {"drone_sync", "swarm_paths", "mean_distance", "radio"}
+    assert {nb.stem for nb in NOTEBOOKS} >= {"drone_sync", "swarm_paths", "mean_distance", "radio",
+                                            "pulse_coupled", "swarmalators"}
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)

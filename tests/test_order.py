@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import xarray as xr
 
 from cosim.analysis.order import (
     R_RMS_OVER_R,
     StateSignature,
     classify_state,
+    late_signature,
     mean_speed,
     okeeffe_scales,
     phase_rate,
@@ -137,3 +139,24 @@ def test_state_signature_of_a_rigidly_turning_phase_wave() -> None:
     sig = state_signature(t, pos, velocity, phase, a=1.0, b=1.0)
     assert sig.s == pytest.approx(1.0) and sig.z == pytest.approx(0.0, abs=1e-12) and sig.gamma == 1.0
     assert sig.speed == pytest.approx(np.hypot(radius * rate, rate), rel=1e-6)
+
+
+def test_late_signature_reads_the_last_part_of_a_result() -> None:
+    """Equal phases for 0-5 s, then theta = phi for 5-10 s: the last half is a pure phase wave."""
+    t = np.linspace(0.0, 10.0, 101)
+    n = 12
+    pos = np.stack([_ring(n, 1.5)] * t.size)
+    phase = np.where((t >= 5.0)[:, None], np.mod(spatial_angle(pos), TWO_PI), 1.0)
+    ds = xr.Dataset({"position": (("time", "agent", "axis"), pos),
+                     "velocity": (("time", "agent", "axis"), np.zeros_like(pos)),
+                     "phase": (("time", "agent"), phase)}, coords={"time": t})
+    attrs = {"swarmalator_a": 1.0, "swarmalator_b": 1.0, "natural_frequency_hz": [0.0] * n}
+    late = late_signature(ds, attrs, fraction=0.5)
+    assert late.s == pytest.approx(1.0) and late.z == pytest.approx(0.0, abs=1e-12) and late.gamma == 0.0
+    whole = late_signature(ds, attrs, fraction=1.0)
+    assert whole.z == pytest.approx(50 / 101) and whole.s == pytest.approx(51 / 101)
+    for bad in (0.0, 1.5):
+        with pytest.raises(ValueError, match="fraction"):
+            late_signature(ds, attrs, fraction=bad)
+    with pytest.raises(ValueError, match="need 2"):
+        late_signature(ds, attrs, fraction=0.001)

@@ -40,6 +40,8 @@ from cosim.plotting import (
     plot_order_parameter,
     plot_paths,
     plot_pco_curve,
+    plot_phase_spread,
+    plot_phase_wave_order,
     plot_phases,
     plot_radio_timeline,
     plot_swarm_snapshot,
@@ -244,6 +246,51 @@ def test_snapshot_colours_flying_agents_by_phase(ax: Axes, data) -> None:
         plot_swarm_snapshot(ax, ds, 99.0)
 
 
+def test_snapshot_without_labels_is_the_scatter_alone(ax: Axes, data) -> None:
+    ds, _, _ = data
+    artists = plot_swarm_snapshot(ax, ds, 1.0, labels=False, size=30.0, colorbar=False, agent_edges=False)
+    assert len(artists) == 1 and artists[0].get_sizes().tolist() == [30.0]
+    assert np.all(artists[0].get_linewidths() == 0.0)
+
+
+# -- order parameters of the reference models ------------------------------------------------------------
+
+def test_phase_spread_is_the_shortest_arc_of_the_flying_agents_in_cycles(ax: Axes, data) -> None:
+    """Phases 0, 2, 4 rad: cf1 and cf2 span 2 rad; with cf3 4 rad; once cf2 fails, cf3 to cf1 spans 2 pi - 4."""
+    ds, _, _ = data
+    (line,) = plot_phase_spread(ax, ds, label="run")
+    y = line.get_ydata()
+    np.testing.assert_allclose(y[:CF3_JOINS], 2.0 / (2 * np.pi))
+    np.testing.assert_allclose(y[CF3_JOINS:CF2_FAILS], 4.0 / (2 * np.pi))
+    np.testing.assert_allclose(y[CF2_FAILS:], 1.0 - 4.0 / (2 * np.pi))
+    assert ax.get_yscale() == "log" and line.get_label() == "run"
+    with pytest.raises(ValueError, match="floor"):
+        plot_phase_spread(ax, ds, floor=0.0)
+
+
+def test_identical_phases_are_drawn_at_the_floor(ax: Axes, data) -> None:
+    ds, _, _ = data
+    (line,) = plot_phase_spread(ax, ds.assign(phase=ds["phase"] * 0.0 + 1.0), floor=1e-6)
+    np.testing.assert_allclose(line.get_ydata(), 1e-6)
+
+
+def test_phase_wave_order_of_a_ring_whose_phase_is_its_angle(ax: Axes) -> None:
+    """theta_j = phi_j: S- = 1, S+ = |mean exp(2 i phi)| = 0, Z = 0."""
+    phi = 2 * np.pi * np.arange(6) / 6
+    ring = np.column_stack((np.cos(phi), np.sin(phi), np.zeros(6)))
+    ds = xr.Dataset(
+        {"position": (("time", "agent", "axis"), np.stack([ring + 5.0] * 3)),
+         "phase": (("time", "agent"), np.stack([phi] * 3)),
+         "status": (("time", "agent"), np.full((3, 6), Status.FLYING, dtype=np.int8))},
+        coords={"time": [0.0, 1.0, 2.0], "agent": [f"cf{i}" for i in range(1, 7)]},
+    )
+    s_plus, s_minus, z = plot_phase_wave_order(ax, ds)
+    np.testing.assert_allclose(s_minus.get_ydata(), 1.0)
+    np.testing.assert_allclose(s_plus.get_ydata(), 0.0, atol=1e-12)
+    np.testing.assert_allclose(z.get_ydata(), 0.0, atol=1e-12)
+    assert [line.get_label() for line in (s_plus, s_minus, z)] == ["S+", "S−", "Z"]
+
+
 # -- radio -----------------------------------------------------------------------------------------------
 
 def test_radio_timeline_bars_per_sender_and_collisions_marked(ax: Axes, data) -> None:
@@ -277,6 +324,8 @@ PLOTS: dict[str, Callable[[Axes, tuple[xr.Dataset, xr.Dataset, xr.Dataset]], obj
     "collisions": lambda ax, d: plot_cumulative_collisions(ax, d[1]),
     "snapshot": lambda ax, d: plot_swarm_snapshot(ax, d[0], 1.0),
     "pco": lambda ax, d: plot_pco_curve(ax, np.array([0.1, 0.5])),
+    "spread": lambda ax, d: plot_phase_spread(ax, d[0]),
+    "wave": lambda ax, d: plot_phase_wave_order(ax, d[0]),
 }
 
 

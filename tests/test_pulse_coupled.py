@@ -144,3 +144,21 @@ def test_the_result_file_logs_every_pulse_as_a_frame(tmp_path: Path, monkeypatch
     # synchronised (within 15 s through the medium): the last second has 9 frames, one each
     last = radio["tx_start"].values > 19.0
     assert sorted(radio["sender"].values[last].tolist()) == list(range(9))
+
+
+@pytest.mark.parametrize(("name", "synchronised"), [
+    ("pco_n9", True), ("pco_n100", True), ("pco_n9_delay_no_refractory", False), ("pco_n9_delay_refractory", True),
+])
+def test_the_shipped_theory_configs_show_what_they_are_named_after(tmp_path: Path, name: str,
+                                                                   synchronised: bool) -> None:
+    """`cosim run` on each theory config (the notebook's runs): over the last 5 s the phases stay within
+    f x delay of each other (identical without a delay), or, for the echo case, over 5% of a cycle apart."""
+    path = run_cli(CONFIGS / "paper" / f"{name}.toml", tmp_path)
+    ds, attrs = open_dataset(path), read_attrs(path)
+    late = ds["time"].values >= attrs["duration_s"] - 5.0
+    spread = phase_spread(ds["phase"].values[late]) / TWO_PI
+    within = attrs["transmission_delay_s"] * attrs["natural_frequency_hz"][0] + 1e-9
+    if synchronised:
+        assert spread.max() <= within, spread.max()
+    else:
+        assert spread.min() > 0.05, spread.min()

@@ -13,8 +13,8 @@ from cosim.analysis.order import (
     R_RMS_OVER_R,
     STATES,
     classify_state,
+    late_signature,
     radius_stats,
-    state_signature,
     static_disc_radius,
 )
 from cosim.config.models import SimConfig
@@ -88,11 +88,7 @@ def okeeffe_results(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[s
 def test_the_five_states_at_the_2017_points(okeeffe_results: dict[str, Path], state: str) -> None:
     """Each (J, K) point of O'Keeffe et al. 2017 shows its published signature over the second half."""
     path = okeeffe_results[state]
-    ds, attrs = open_dataset(path), read_attrs(path)
-    t = ds["time"].values
-    late = t >= t[-1] / 2
-    sig = state_signature(t[late], ds["position"].values[late], ds["velocity"].values[late],
-                          ds["phase"].values[late], a=attrs["swarmalator_a"], b=attrs["swarmalator_b"])
+    sig = late_signature(open_dataset(path), read_attrs(path), fraction=0.5)
     assert classify_state(sig) == state, sig
 
 

@@ -16,9 +16,12 @@ takes part, as in :mod:`cosim.analysis.metrics`.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+import xarray as xr
 from numpy.typing import NDArray
 
 from cosim.analysis.metrics import BoolArray, FloatArray, order_parameter
@@ -120,7 +123,7 @@ def phase_spread(phase: FloatArray, present: BoolArray | None = None) -> FloatAr
     first = np.take_along_axis(np.mod(phase, TWO_PI), np.argmax(mask, axis=1)[:, None], axis=1)
     p = np.sort(np.where(mask, np.mod(phase, TWO_PI), first), axis=1)  # absent ones repeat a present phase
     gaps = np.diff(np.concatenate((p, p[:, :1] + TWO_PI), axis=1), axis=1)
-    spread = TWO_PI - gaps.max(axis=1)
+    spread = np.maximum(TWO_PI - gaps.max(axis=1), 0.0)  # rounding can leave -1e-16
     return np.where(mask.any(axis=1), spread, np.nan)
 
 
@@ -259,6 +262,33 @@ def state_signature(
         s=float(np.mean(s_order(position, phase))),
         gamma=rotation_fraction(position),
         speed=float(np.mean(speed)),
+    )
+
+
+def late_signature(ds: xr.Dataset, attrs: Mapping[str, Any], *, fraction: float = 0.5) -> StateSignature:
+    """:func:`state_signature` of a swarmalator result over its last ``fraction`` of the run.
+
+    Parameters
+    ----------
+    ds : result root with ``time`` s, ``position`` and ``velocity`` (time, agent, 3) and ``phase`` rad.
+    attrs : the result's root attributes (``swarmalator_a``, ``swarmalator_b``, ``natural_frequency_hz``).
+    fraction : share of the run, counted back from its end, in (0, 1].
+
+    Raises
+    ------
+    ValueError
+        If ``fraction`` is outside (0, 1] or the window holds fewer than 2 samples.
+    """
+    if not 0.0 < fraction <= 1.0:
+        raise ValueError(f"fraction must be in (0, 1], got {fraction}")
+    t = ds["time"].values
+    late = t >= t[-1] - fraction * (t[-1] - t[0])
+    if late.sum() < 2:
+        raise ValueError(f"the last {fraction:g} of the run holds {int(late.sum())} sample(s); need 2")
+    return state_signature(
+        t[late], ds["position"].values[late], ds["velocity"].values[late], ds["phase"].values[late],
+        a=float(attrs["swarmalator_a"]), b=float(attrs["swarmalator_b"]),
+        natural_frequency_hz=np.asarray(attrs["natural_frequency_hz"], dtype=float),
     )
 
 

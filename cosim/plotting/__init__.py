@@ -14,6 +14,7 @@ from cosim.plotting.phases import (
     plot_pco_curve,
     plot_phases,
 )
+from cosim.plotting.order import plot_phase_spread, plot_phase_wave_order
 from cosim.plotting.radio import plot_cumulative_collisions, plot_radio_timeline
 from cosim.plotting.space import plot_mean_distance, plot_paths, plot_swarm_snapshot
 from cosim.plotting.style import agent_colour
@@ -28,6 +29,8 @@ __all__ = [
     "plot_order_parameter",
     "plot_paths",
     "plot_pco_curve",
+    "plot_phase_spread",
+    "plot_phase_wave_order",
     "plot_phases",
     "plot_radio_timeline",
     "plot_swarm_snapshot",

@@ -126,7 +126,8 @@ def plot_paths(ax: Axes, ds: xr.Dataset, *, tail_s: float | None = None,
     return artists
 
 
-def plot_swarm_snapshot(ax: Axes, ds: xr.Dataset, t: float, *, colorbar: bool = True) -> list[Artist]:
+def plot_swarm_snapshot(ax: Axes, ds: xr.Dataset, t: float, *, colorbar: bool = True, labels: bool = True,
+                        size: float = 120.0, agent_edges: bool = True) -> list[Artist]:
     """Positions at the sample nearest ``t``, filled by phase on a cyclic colormap.
 
     Parameters
@@ -135,10 +136,14 @@ def plot_swarm_snapshot(ax: Axes, ds: xr.Dataset, t: float, *, colorbar: bool = 
     ds : result root with ``position``, ``phase`` rad and ``status``.
     t : time, s, within the run.
     colorbar : add a phase colorbar (reachable afterwards as ``artists[0].colorbar``).
+    labels : write each agent's id beside it (off for large swarms).
+    size : marker area, points^2.
+    agent_edges : outline each marker in its agent's colour (off: the phase colour alone).
 
     Returns
     -------
-    The scatter of the flying agents (edge = agent colour, fill = phase), then one id label per agent.
+    The scatter of the flying agents (fill = phase, edge = agent colour if ``agent_edges``), then
+    one id label per agent if ``labels``.
     """
     time = ds["time"].values
     if not time[0] <= t <= time[-1]:
@@ -148,10 +153,11 @@ def plot_swarm_snapshot(ax: Axes, ds: xr.Dataset, t: float, *, colorbar: bool = 
     xy = ds["position"].values[k, on, :2]
     phase = np.mod(ds["phase"].values[k, on], TWO_PI)
     scatter: PathCollection = ax.scatter(xy[:, 0], xy[:, 1], c=phase, cmap=PHASE_CMAP, vmin=0.0, vmax=TWO_PI,
-                                         s=120, edgecolors=[agent_colour(int(i)) for i in on], linewidths=2.0)
+                                         s=size, edgecolors=[agent_colour(int(i)) for i in on],
+                                         linewidths=2.0 * min(1.0, np.sqrt(size / 120.0)) if agent_edges else 0.0)
     ids = agent_ids(ds)
     artists: list[Artist] = [scatter]
-    for (x, y), i in zip(xy, on, strict=True):
+    for (x, y), i in zip(xy, on, strict=True) if labels else ():
         artists.append(ax.annotate(ids[i], (x, y), xytext=(6, 6), textcoords="offset points",
                                    color=agent_colour(int(i)), fontsize="small"))
     if colorbar:
