@@ -48,10 +48,16 @@ class NumericalError(ArithmeticError):
 
 
 class World:
-    """Builds and runs one simulation of ``cfg`` from root seed ``entropy``."""
+    """Builds and runs one simulation of ``cfg`` from root seed ``entropy``.
 
-    def __init__(self, cfg: SimConfig, entropy: int) -> None:
-        self.cfg, self.entropy = cfg, entropy
+    ``compiled`` picks the compiled kernels (True) or the NumPy reference paths
+    (False) of the firmware, the kinematic dynamics and the Lighthouse EKF;
+    ``None``: the kernels when numba is installed. Both give the same numbers
+    to rounding (tested).
+    """
+
+    def __init__(self, cfg: SimConfig, entropy: int, compiled: bool | None = None) -> None:
+        self.cfg, self.entropy, self.compiled = cfg, entropy, compiled
         self.ids = cfg.agent_ids()
         self.env = simpy.Environment()
         self.state = SwarmState.empty(len(self.ids))
@@ -61,7 +67,7 @@ class World:
         self.estimator = self._make_estimator()
         self.estimator.attach(self.env)
         self.firmware = SwarmFirmware(
-            self.env, cfg, self.state, self.medium.transmit, self.estimator.position, entropy
+            self.env, cfg, self.state, self.medium.transmit, self.estimator.position, entropy, compiled
         )
         self.medium.subscribe(self.firmware.on_frame)
         self.dynamics = self._make_dynamics()
@@ -76,11 +82,11 @@ class World:
             return TruthEstimator(self.state)
         from cosim.estimation.lighthouse_estimator import LighthouseEstimator
 
-        return LighthouseEstimator(self.cfg, self.state, self.entropy)
+        return LighthouseEstimator(self.cfg, self.state, self.entropy, compiled=self.compiled)
 
     def _make_dynamics(self) -> Dynamics:
         if self.cfg.dynamics.model == DynamicsKind.KINEMATIC:
-            return KinematicDynamics(self.cfg.dynamics, self.state)
+            return KinematicDynamics(self.cfg.dynamics, self.state, self.compiled)
         from cosim.dynamics.quadrotor import QuadrotorDynamics
 
         return QuadrotorDynamics(self.cfg.dynamics, self.state, self.entropy, self._on_crash)

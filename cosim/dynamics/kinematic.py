@@ -12,6 +12,7 @@ from numpy.typing import NDArray
 
 from cosim.config.models import DynamicsConfig, FailMode
 from cosim.dynamics import PositionEstimate
+from cosim.jit import jit, use_compiled
 from cosim.state import FloatArray, Status, SwarmState
 
 
@@ -54,12 +55,40 @@ def limit_speed(command: FloatArray, v_max: float) -> FloatArray:
     return clip_norm(command, v_max)
 
 
-class KinematicDynamics:
-    """Integrates every agent at ``cfg.step_s``; failed drones land or fall."""
+@jit
+def _step_all_compiled(position: FloatArray, velocity: FloatArray, acceleration: FloatArray, command: FloatArray,
+                       dt: float, lag_to_position: float, decay: float, v_max: float) -> bool:
+    """:meth:`KinematicDynamics.step` for a swarm that all flies, drone by drone, in place.
 
-    def __init__(self, cfg: DynamicsConfig, state: SwarmState) -> None:
+    Returns whether a drone went below the floor.
+    """
+    below = False
+    for i in range(position.shape[0]):
+        c0, c1, c2 = command[i, 0], command[i, 1], command[i, 2]
+        s = c0 * c0 + c1 * c1 + c2 * c2
+        if s > v_max * v_max:
+            scale = min(1.0, v_max / max(np.sqrt(s), 1e-300))
+            c0, c1, c2 = c0 * scale, c1 * scale, c2 * scale
+        for k, c in ((0, c0), (1, c1), (2, c2)):
+            lag = velocity[i, k] - c
+            position[i, k] += dt * c + lag_to_position * lag
+            acceleration[i, k] = lag * (-(1.0 - decay) / dt)
+            velocity[i, k] = c + lag * decay
+        below = below or position[i, 2] < 0.0
+    return below
+
+
+class KinematicDynamics:
+    """Integrates every agent at ``cfg.step_s``; failed drones land or fall.
+
+    ``compiled``: step an all-flying swarm with the compiled kernel rather than
+    the NumPy reference (``None``: when numba is installed).
+    """
+
+    def __init__(self, cfg: DynamicsConfig, state: SwarmState, compiled: bool | None = None) -> None:
         self.cfg = cfg
         self.state = state
+        self.compiled = use_compiled(compiled)
         self.fail_mode: list[FailMode | None] = [None] * state.n_agents
         self._decay = float(np.exp(-cfg.step_s / cfg.time_constant_s))
         # position gained over a step per unit of initial velocity lag (exact first-order response)
@@ -86,6 +115,12 @@ class KinematicDynamics:
             self._status_seen = s.status_version
             self._flying = s.status == Status.FLYING
             self._all_flying = bool(self._flying.all())
+        if self._all_flying and self.compiled:
+            if _step_all_compiled(s.position, s.velocity, s.acceleration, command, cfg.step_s,
+                                  self._lag_to_position, self._decay, cfg.max_speed_m_s):
+                self._ground(s.position, s.velocity)
+            s.version += 1
+            return
         if self._all_flying:  # the common case, in place and without index bookkeeping
             command = limit_speed(command, cfg.max_speed_m_s)
             lag = s.velocity - command

@@ -35,11 +35,13 @@ import numpy as np
 import simpy
 from numpy.typing import NDArray
 
-from cosim.config.models import SetpointMode, SimConfig, TxSchedule
+from cosim.config.models import SetpointMode, SimConfig, Smoothing, TxSchedule
 from cosim.dynamics.kinematic import limit_speed
+from cosim.firmware import kernels
 from cosim.firmware.coupling import TWO_PI, desync_shift, swarm_displacement, wrap_phase
-from cosim.firmware.payload import decode_pulse, encode_pulse
+from cosim.firmware.payload import Pulse, decode_pulse, encode_pulse
 from cosim.firmware.smoothing import DisplacementSmoother
+from cosim.jit import use_compiled
 from cosim.radio.medium import Frame
 from cosim.radio.outcomes import Outcome
 from cosim.rng import stream
@@ -63,6 +65,8 @@ class SwarmFirmware:
     transmit : ``transmit(sender, payload)`` of the radio medium.
     position_estimate : returns the drones' own position estimates, shape (n, 3), m.
     entropy : root seed; the firmware draws from its own named streams.
+    compiled : handle pulses with the compiled kernels (:mod:`cosim.firmware.kernels`)
+        rather than the NumPy reference; ``None``: when numba is installed.
     """
 
     def __init__(
@@ -73,8 +77,10 @@ class SwarmFirmware:
         transmit: Transmit,
         position_estimate: PositionSource,
         entropy: int,
+        compiled: bool | None = None,
     ) -> None:
         n = state.n_agents
+        self.compiled = use_compiled(compiled)
         self.env, self.cfg, self.state = env, cfg, state
         self._transmit, self._position = transmit, position_estimate
         self._schedule = cfg.firmware.tx_schedule
@@ -100,6 +106,8 @@ class SwarmFirmware:
         self._kz = cfg.firmware.altitude_gain_per_s
         self._command = np.zeros((n, 3))
         self.n_sent = 0
+        self._params, self._variants = _kernel_parameters(cfg)
+        self._rearm = np.zeros(n, dtype=np.intp)
 
     def _init_desync(self, n: int) -> None:
         self.last_fire = np.full(n, -np.inf)
@@ -223,8 +231,13 @@ class SwarmFirmware:
             # The drone's own slot counts as a zero displacement, as the self term in
             # O'Keeffe's (1/N) sum: otherwise the neighbour heard just before it would
             # be held through its slot and weigh double.
-            own = np.array([agent])
-            self._apply_displacement(own, np.zeros((1, 2)), self._position()[own, :2])
+            if self.compiled:
+                sm = self.smoother
+                kernels.own_pulse(agent, self._position(), sm.value, sm.gain, sm.count, sm.ring, self.velocity_xy,
+                                  self.carrot_xy, self._params, self._variants)
+            else:
+                own = np.array([agent])
+                self._apply_displacement(own, np.zeros((1, 2)), self._position()[own, :2])
         self._arm(agent)
 
     def _fire_hidden(self, agent: int, t: float) -> None:
@@ -256,6 +269,9 @@ class SwarmFirmware:
         t = self.env.now
         # The frame's length fixes its ramp + airtime, so a receiver can date the send exactly.
         t_sent = frame.t_request
+        if self.compiled:
+            self._receive_compiled(idx, pulse, t, t_sent)
+            return
         omega = self.omega[idx]
         theta_i = self.theta0[idx] + omega * (t - self.theta_t[idx])
         dtheta = (pulse.theta_rad + omega * (t - t_sent)) - theta_i
@@ -269,6 +285,19 @@ class SwarmFirmware:
         elif self._schedule == TxSchedule.PRIMARY_PHASE:
             for agent in idx.tolist():
                 self._arm(agent)
+
+    def _receive_compiled(self, idx: NDArray[np.intp], pulse: Pulse, t: float, t_sent: float) -> None:
+        """:meth:`on_frame`'s maths in one compiled call; the timers are rearmed here, in index order."""
+        sm = self.smoother
+        n_rearm = kernels.receive(
+            idx, t, t_sent, pulse.theta_rad, pulse.x_m, pulse.y_m, pulse.sender,
+            self.theta0, self.theta_t, self.omega, self.swarm_from, self._position(),
+            sm.value, sm.gain, sm.count, sm.ring, self.velocity_xy, self.carrot_xy,
+            self.awaiting_next, self.last_heard, self.prev_heard, self.prev_fire, self.last_fire,
+            self.tx_period, self.psi0, self.psi_t, self.slot_s, self._params, self._variants, self._rearm,
+        )
+        for agent in self._rearm[:n_rearm].tolist():
+            self._arm(agent)
 
     def _swarm(self, idx: NDArray[np.intp], dtheta: FloatArray, x_j: tuple[float, float], sender: int, t: float) -> None:
         active = self.swarm_from[idx] <= t
@@ -313,3 +342,23 @@ class SwarmFirmware:
         self.slot_s[ok] = 0.5 * (t_sent - self.prev_heard[ok])
         for agent in ok.tolist():
             self._arm(agent)
+
+
+_SCHEDULE_CODE = {TxSchedule.PRIMARY_PHASE: 0, TxSchedule.PERIODIC_RANDOM: 1, TxSchedule.DUAL_PHASE: 2}
+_SMOOTHING_CODE = {Smoothing.NONE: 0, Smoothing.EXPONENTIAL: 1, Smoothing.MOVING_AVERAGE: 2}
+_SETPOINT_CODE = {SetpointMode.VELOCITY: 0, SetpointMode.POSITION: 1, SetpointMode.POSITION_STEP: 2}
+
+
+def _kernel_parameters(cfg: SimConfig) -> tuple[FloatArray, NDArray[np.int64]]:
+    """The packed float parameters and model variants of :mod:`cosim.firmware.kernels`."""
+    sw, fw = cfg.swarming, cfg.firmware
+    p = np.zeros(kernels.N_FLOAT_PARAMS)
+    p[kernels.P_K], p[kernels.P_A], p[kernels.P_J] = cfg.oscillator.coupling_k, sw.a, sw.j
+    p[kernels.P_B_LENGTH], p[kernels.P_MIN_DISTANCE] = sw.b * sw.length_scale_m, sw.min_distance_m
+    p[kernels.P_ALPHA], p[kernels.P_DESYNC_ALPHA] = sw.smoothing_alpha, fw.desync_alpha
+    p[kernels.P_POSITION_STEP], p[kernels.P_MAX_LEAD] = sw.position_gain * sw.length_scale_m, sw.max_lead_m
+    p[kernels.P_VELOCITY_STEP], p[kernels.P_MAX_SPEED] = sw.velocity_gain_per_s * sw.length_scale_m, sw.max_speed_m_s
+    v = np.zeros(kernels.N_VARIANTS, dtype=np.int64)
+    v[kernels.V_SCHEDULE], v[kernels.V_SMOOTHING] = _SCHEDULE_CODE[fw.tx_schedule], _SMOOTHING_CODE[sw.smoothing]
+    v[kernels.V_SETPOINT], v[kernels.V_WINDOW] = _SETPOINT_CODE[sw.setpoint], sw.smoothing_window
+    return p, v

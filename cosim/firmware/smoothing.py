@@ -31,33 +31,31 @@ class DisplacementSmoother:
         self.alpha = alpha
         self.window = window
         self.value = np.zeros((n_agents, dims))
-        self._count = np.zeros(n_agents, dtype=np.int64)
-        self._gain = np.ones(n_agents)
-        self._ring = np.zeros((n_agents, window, dims)) if kind == Smoothing.MOVING_AVERAGE else None
+        self.count = np.zeros(n_agents, dtype=np.int64)
+        self.gain = np.ones(n_agents)  # 1 for a drone's first sample (Xhat[0] = X[0]), alpha afterwards
+        # (n, 1, dims) unused for the other kinds: the compiled kernels take an array either way
+        self.ring = np.zeros((n_agents, window if kind == Smoothing.MOVING_AVERAGE else 1, dims))
 
     def update(self, idx: NDArray[np.intp], x: FloatArray) -> FloatArray:
         """Feed displacement ``x`` (shape (m, dims)) to drones ``idx``; return their smoothed values."""
         if self.kind == Smoothing.NONE:
             self.value[idx] = x
         elif self.kind == Smoothing.EXPONENTIAL:
-            # _gain is 1 for a drone's first sample (Xhat[0] = X[0]) and alpha afterwards
             v = self.value[idx]
-            v += self._gain[idx, None] * (x - v)
+            v += self.gain[idx, None] * (x - v)
             self.value[idx] = v
-            self._gain[idx] = self.alpha
+            self.gain[idx] = self.alpha
         else:
-            ring = self._ring
-            assert ring is not None
-            ring[idx, self._count[idx] % self.window] = x
-            filled = np.minimum(self._count[idx] + 1, self.window)
+            ring = self.ring
+            ring[idx, self.count[idx] % self.window] = x
+            filled = np.minimum(self.count[idx] + 1, self.window)
             self.value[idx] = ring[idx].sum(axis=1) / filled[:, None]
-        self._count[idx] += 1
+        self.count[idx] += 1
         return self.value[idx]
 
     def reset(self, idx: NDArray[np.intp]) -> None:
         """Forget the history of drones ``idx`` (e.g. a drone that rejoins)."""
         self.value[idx] = 0.0
-        self._count[idx] = 0
-        self._gain[idx] = 1.0
-        if self._ring is not None:
-            self._ring[idx] = 0.0
+        self.count[idx] = 0
+        self.gain[idx] = 1.0
+        self.ring[idx] = 0.0

@@ -1,0 +1,66 @@
+"""The compiled firmware and kinematic kernels against their NumPy reference paths."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cosim import jit
+from cosim.config import load_config
+from cosim.firmware.kernels import _limit
+from cosim.dynamics.kinematic import clip_norm
+from cosim.world import World
+from tests.conftest import CONFIGS
+
+pytestmark = pytest.mark.skipif(not jit.AVAILABLE, reason="numba is not installed")
+
+FAIL_AND_REJOIN = ('events=[{at_s = 3.0, kind = "fail", drone = "cf2", mode = "fall"}, '
+                   '{at_s = 4.0, kind = "leave", drone = "cf3"}, '
+                   '{at_s = 5.0, kind = "join", drone = "cf3", phase_rad = 1.0}]')
+VARIANTS = {
+    "ema_velocity_dual": [],
+    "none_position_step": ["swarming.smoothing=none", "swarming.setpoint=position_step"],
+    "ma10_position": ["swarming.smoothing=moving_average", "swarming.smoothing_window=10",
+                      "swarming.setpoint=position"],
+    "primary_phase": ["firmware.tx_schedule=primary_phase"],
+    "periodic_random_fast": ["firmware.tx_schedule=periodic_random", "firmware.tx_rate_hz=40.0"],
+    "fail_leave_rejoin": [FAIL_AND_REJOIN],
+    "coincident_start": ['formation.kind=explicit',
+                         'formation.positions_m=[[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.5, 0.0, 0.0]]'],
+}
+
+
+def _state(world: World) -> dict[str, np.ndarray]:
+    fw, s = world.firmware, world.state
+    return {"position": s.position, "velocity": s.velocity, "acceleration": s.acceleration,
+            "theta0": fw.theta0, "psi0": fw.psi0, "smoothed": fw.smoother.value, "velocity_xy": fw.velocity_xy,
+            "carrot_xy": fw.carrot_xy, "slot_s": fw.slot_s, "last_heard": fw.last_heard}
+
+
+@pytest.mark.parametrize("name", sorted(VARIANTS))
+def test_compiled_run_equals_the_numpy_reference(name: str) -> None:
+    """Whole runs through every schedule, smoothing, setpoint mode, failure and coincident drones agree."""
+    cfg = load_config(CONFIGS / "n5_quincunx.toml", ["duration_s=8.0", *VARIANTS[name]]).config
+    worlds = {compiled: World(cfg, 7, compiled=compiled) for compiled in (False, True)}
+    for world in worlds.values():
+        world.run(cfg.duration_s)
+    assert worlds[True].n_frames == worlds[False].n_frames > 30  # primary_phase sends at 1 Hz
+    reference, compiled = _state(worlds[False]), _state(worlds[True])
+    for key, value in reference.items():
+        np.testing.assert_allclose(compiled[key], value, rtol=0, atol=1e-9, err_msg=key)
+
+
+def test_compiled_speed_limit_is_clip_norm() -> None:
+    rng = np.random.default_rng(3)
+    v = rng.normal(0.0, 1.0, (200, 2))
+    expected = clip_norm(v, 1.0)
+    got = np.array([_limit(float(x), float(y), 1.0) for x, y in v])
+    np.testing.assert_allclose(got, expected, rtol=1e-15, atol=0)
+    assert (np.hypot(*got.T) <= 1.0 + 1e-15).all() and (np.hypot(*got.T) < 0.999).any()
+
+
+def test_compiled_needs_numba(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(jit, "AVAILABLE", False)
+    assert jit.use_compiled(None) is False and jit.use_compiled(False) is False
+    with pytest.raises(ValueError, match="needs numba"):
+        jit.use_compiled(True)
