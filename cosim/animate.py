@@ -21,6 +21,8 @@ from cosim.plotting.style import FloatArray, agent_colour, agent_ids, flying
 VALID_FPS = frozenset({10, 20, 25, 50})
 MAX_FRAMES = 200  # about 0.1 s of rendering each
 PLAN_MARGIN_M = 0.2
+ANIMATED_VARIABLES = ("position", "phase", "status")
+"""The root variables an animation reads."""
 
 
 def default_stride(n_samples: int) -> int:

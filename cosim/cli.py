@@ -140,9 +140,10 @@ def _fail(args: argparse.Namespace, code: ExitCode, message: str) -> ExitCode:
 
 def _summary(args: argparse.Namespace, _argv: list[str]) -> ExitCode:
     from cosim.analysis.summary import summarize
-    from cosim.results import ResultError
+    from cosim.results import RUN_VARIABLES, ResultError, check_result
 
     try:
+        check_result(args.result, require=RUN_VARIABLES)
         metrics = summarize(args.result)
     except ResultError as exc:
         print(f"error: {exc}", file=sys.stderr)

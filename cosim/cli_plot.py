@@ -69,9 +69,10 @@ def plot_command(args: argparse.Namespace, _argv: list[str]) -> int:
     """Write ``<out>/<run>_<kind>.png`` for the chosen kind(s); print each path on stdout."""
     from matplotlib.figure import Figure
 
-    from cosim.results import ResultError, open_dataset, open_events, open_radio
+    from cosim.results import RUN_VARIABLES, ResultError, check_result, open_dataset, open_events, open_radio
 
     try:
+        check_result(args.result, require=RUN_VARIABLES)
         ds, radio, events = open_dataset(args.result), open_radio(args.result), open_events(args.result)
     except ResultError as exc:
         return _error(f"{exc}", ExitCode.BAD_RESULT)
@@ -100,10 +101,11 @@ def plot_command(args: argparse.Namespace, _argv: list[str]) -> int:
 
 def animate_command(args: argparse.Namespace, _argv: list[str]) -> int:
     """Write the GIF of the run; print its path on stdout."""
-    from cosim.animate import animate
-    from cosim.results import ResultError, open_dataset
+    from cosim.animate import ANIMATED_VARIABLES, animate
+    from cosim.results import ResultError, check_result, open_dataset
 
     try:
+        check_result(args.result, require={"": ANIMATED_VARIABLES})
         ds = open_dataset(args.result)
     except ResultError as exc:
         return _error(f"{exc}", ExitCode.BAD_RESULT)

@@ -36,6 +36,8 @@ EPILOG = """exit codes: 0 flown and landed, or a safe dry run; 2 usage; 3 bad en
 7 flight aborted (every flying drone commanded to land); 8 cflib missing (pip install 'cosim[hw]');
 130 Ctrl-C / 143 SIGTERM (every flying drone landed).
 Put RESULT before --uris (which takes every following word)."""
+REPLAYED_VARIABLES = ("position", "status")
+"""The root variables a flight plan is made of."""
 CHECK_RATE_HZ = 100.0
 """The fitted trajectory is checked against the envelope at this rate."""
 
@@ -72,7 +74,7 @@ def run(args: argparse.Namespace, _argv: list[str]) -> int:
     """Check, print and (unless ``--dry-run``) fly; returns the exit code."""
     from cosim.hw.plan import PlanError, read_plan
     from cosim.hw.safety import Envelope, check_plan, load_envelope
-    from cosim.results import ResultError
+    from cosim.results import ResultError, check_result
 
     settings = _settings(args)
     if isinstance(settings, str):
@@ -82,6 +84,7 @@ def run(args: argparse.Namespace, _argv: list[str]) -> int:
     except ValueError as exc:
         return _fail(ExitCode.CONFIG, str(exc))
     try:
+        check_result(args.result, require={"": REPLAYED_VARIABLES})
         plan = read_plan(args.result, time_scale=args.time_scale, start_s=args.start_s)
     except ResultError as exc:
         return _fail(exc.exit_code, str(exc))

@@ -1,13 +1,17 @@
 """Check and read the HDF5 result files that :mod:`cosim.recorder` writes.
 
 Every reader checks the file first: a ``.part`` file, a run that did not
-complete, a file from another tool or another layout version, and a
-truncated file are all refused with a :class:`ResultError` whose message is
-one line and whose ``exit_code`` is the CLI's "not a usable result file".
+complete, a file from another tool or another layout version, a truncated
+or damaged file, an empty file and a directory are all refused with a
+:class:`ResultError` whose message is one line and whose ``exit_code`` is the
+CLI's "not a usable result file" (5). A file that passes the check but whose
+data HDF5 cannot read back (a damaged chunk) is refused the same way when it
+is loaded.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -15,12 +19,26 @@ import h5py
 import numpy as np
 import xarray as xr
 
+import cosim
 from cosim.recorder import SCHEMA_VERSION
 
 SUPPORTED_SCHEMA_VERSIONS = frozenset({SCHEMA_VERSION})
 EXIT_NOT_A_RESULT = 5
 REQUIRED_ATTRS = ("schema_version", "status", "cosim_version")
 REQUIRED_NODES = ("time", "agent", "radio", "events")
+RUN_VARIABLES: Mapping[str, Sequence[str]] = {
+    "": ("position", "phase", "status"),
+    "radio": ("tx_start", "tx_end", "sender"),
+    "events": ("time", "agent", "kind"),
+}
+"""What every model's ``cosim run`` result holds and the commands read (group -> datasets)."""
+READ_ERRORS = (OSError, KeyError, RuntimeError, ValueError, TypeError)
+"""What h5py, h5netcdf and xarray raise on a damaged file."""
+PART_HINTS = {
+    "running": "the run was killed or is still writing",
+    "unknown": "HDF5 cannot read it: the run was probably killed mid-write",
+    "complete": "the run finished but the file was never renamed",
+}
 
 
 class ResultError(Exception):
@@ -31,21 +49,32 @@ class ResultError(Exception):
         self.exit_code = exit_code
 
 
-def check_result(path: str | Path) -> None:
+def check_result(path: str | Path, require: Mapping[str, Sequence[str]] | None = None) -> None:
     """Refuse anything but a complete cosim result file of a supported layout.
+
+    Parameters
+    ----------
+    path : the file to check.
+    require : datasets the caller will read, per group (``""`` is the root),
+        e.g. :data:`RUN_VARIABLES`; none beyond the layout's own by default.
 
     Raises
     ------
     ResultError
-        With a one-line reason: missing, ``.part``, not HDF5, unreadable or
-        truncated, not written by cosim, unsupported ``schema_version``, or
-        ``status`` other than ``"complete"``.
+        With a one-line reason: missing, a directory, ``.part``, not HDF5
+        (empty, text), unreadable or truncated, not written by cosim,
+        unsupported ``schema_version``, ``status`` other than ``"complete"``,
+        or a required dataset missing.
     """
     path = Path(path)
+    if path.is_dir():
+        raise ResultError(f"{path}: is a directory, not a result file")
     if not path.is_file():
         raise ResultError(f"{path}: no such file")
     if path.name.endswith(".part"):
-        raise ResultError(f"{path}: incomplete run, status={_status_of_part(path)} (a .part file is never a result)")
+        status = _status_of_part(path)
+        hint = f"; {PART_HINTS[status]}" if status in PART_HINTS else ""
+        raise ResultError(f"{path}: incomplete run, status={status} (a .part file is never a result{hint})")
     attrs, nodes = _read_header(path)
     missing = [a for a in REQUIRED_ATTRS if a not in attrs]
     if missing:
@@ -53,7 +82,9 @@ def check_result(path: str | Path) -> None:
     version = attrs["schema_version"]
     if version not in SUPPORTED_SCHEMA_VERSIONS:
         supported = ", ".join(str(v) for v in sorted(SUPPORTED_SCHEMA_VERSIONS))
-        raise ResultError(f"{path}: schema_version {version!r} is not supported (this cosim reads {supported})")
+        raise ResultError(f"{path}: schema_version {version!r} is not supported (this cosim "
+                          f"{cosim.__version__} reads {supported}; the file was written by cosim "
+                          f"{attrs['cosim_version']}{_skew(version)})")
     status = attrs["status"]
     if status != "complete":
         reason = f": {attrs['error_message']}" if "error_message" in attrs else ""
@@ -61,6 +92,26 @@ def check_result(path: str | Path) -> None:
     absent = [n for n in REQUIRED_NODES if n not in nodes]
     if absent:
         raise ResultError(f"{path}: not a cosim result (missing {', '.join(absent)})")
+    if require:
+        _check_datasets(path, require)
+
+
+def _skew(version: Any) -> str:
+    if not isinstance(version, int):
+        return ""
+    newest = max(SUPPORTED_SCHEMA_VERSIONS)
+    return ": upgrade cosim to read it" if version > newest else ": an older layout; rerun the config"
+
+
+def _check_datasets(path: Path, require: Mapping[str, Sequence[str]]) -> None:
+    try:
+        with h5py.File(path, "r") as f:
+            missing = [f"{group}/{name}".lstrip("/") for group, names in require.items() for name in names
+                       if not isinstance(f.get(f"{group}/{name}" if group else name), h5py.Dataset)]
+    except READ_ERRORS as exc:
+        raise ResultError(f"{path}: damaged HDF5 file: {_one_line(exc)}") from None
+    if missing:
+        raise ResultError(f"{path}: not a usable result (no dataset {', '.join(missing)})")
 
 
 def _read_header(path: Path) -> tuple[dict[str, Any], set[str]]:
@@ -70,7 +121,7 @@ def _read_header(path: Path) -> tuple[dict[str, Any], set[str]]:
     try:
         with h5py.File(path, "r") as f:
             return _plain_attrs(f.attrs), set(f.keys())
-    except (OSError, KeyError, RuntimeError, ValueError) as exc:
+    except READ_ERRORS as exc:
         # HDF5 reports a truncated or damaged file as OSError on open
         raise ResultError(f"{path}: unreadable HDF5 file (truncated or damaged?): {_one_line(exc)}") from None
 
@@ -79,7 +130,7 @@ def _status_of_part(path: Path) -> str:
     try:
         with h5py.File(path, "r") as f:
             return str(f.attrs.get("status", "unknown"))
-    except (OSError, KeyError, RuntimeError, ValueError):
+    except READ_ERRORS:
         return "unknown"
 
 
@@ -94,16 +145,20 @@ def open_dataset(path: str | Path, group: str | None = None) -> xr.Dataset:
     Raises
     ------
     ResultError
-        If the file is not a usable result or the group does not exist.
+        If the file is not a usable result, the group does not exist or
+        its data cannot be read back (a damaged file).
     """
     check_result(path)
-    if group is not None:
-        with h5py.File(path, "r") as f:
-            if not isinstance(f.get(group), h5py.Group):
-                raise ResultError(f"{path}: no group {group!r} in the file")
-    # time is float seconds; never let xarray turn it into timedelta64
-    with xr.open_dataset(path, engine="h5netcdf", group=group, decode_timedelta=False) as ds:
-        return ds.load()
+    try:
+        if group is not None:
+            with h5py.File(path, "r") as f:
+                if not isinstance(f.get(group), h5py.Group):
+                    raise ResultError(f"{path}: no group {group!r} in the file")
+        # time is float seconds; never let xarray turn it into timedelta64
+        with xr.open_dataset(path, engine="h5netcdf", group=group, decode_timedelta=False) as ds:
+            return ds.load()
+    except READ_ERRORS as exc:
+        raise ResultError(f"{path}: damaged file, cannot read {group or 'the root group'}: {_one_line(exc)}") from None
 
 
 def open_radio(path: str | Path) -> xr.Dataset:
@@ -133,11 +188,14 @@ def read_provenance(path: str | Path, *, check: bool = True) -> dict[str, str]:
         check_result(path)
     else:
         _read_header(path)
-    with h5py.File(path, "r") as f:
-        group = f.get("provenance")
-        if group is None:
-            return {}
-        return {key: group[key].asstr()[()] for key in group}
+    try:
+        with h5py.File(path, "r") as f:
+            group = f.get("provenance")
+            if group is None:
+                return {}
+            return {key: group[key].asstr()[()] for key in group}
+    except READ_ERRORS as exc:
+        raise ResultError(f"{path}: damaged file, cannot read the provenance: {_one_line(exc)}") from None
 
 
 def _plain_attrs(attrs: h5py.AttributeManager) -> dict[str, Any]:

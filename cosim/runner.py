@@ -11,8 +11,9 @@ from __future__ import annotations
 import json
 import os
 import signal
+import tempfile
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,7 +35,7 @@ from cosim.rng import new_entropy
 from cosim.world import World
 
 class OutputError(Exception):
-    """The output location cannot take the result (exists, not writable)."""
+    """The output location cannot take the result (exists, not writable, disk full)."""
 
 
 class Terminated(KeyboardInterrupt):
@@ -71,18 +72,33 @@ def check_output(final: Path, force: bool) -> None:
         final.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise OutputError(f"{final.parent}: cannot create the output directory ({exc.strerror})") from None
-    if not os.access(final.parent, os.W_OK | os.X_OK):
-        raise OutputError(f"{final.parent}: output directory is not writable")
+    if not final.parent.is_dir():
+        raise OutputError(f"{final.parent}: the output path is not a directory")
+    # os.access is not enough (root, ACLs, read-only mounts): create and remove a real file
+    try:
+        fd, probe = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".probe", dir=final.parent)
+    except OSError as exc:
+        raise OutputError(f"{final.parent}: output directory is not writable ({exc.strerror})") from None
+    os.close(fd)
+    os.unlink(probe)
+
+
+Observer = Callable[[RunModel, Recorder], None]
 
 
 def run(loaded: LoadedConfig, out_dir: Path, *, force: bool = False, progress: bool = True,
-        argv: Sequence[str] = ()) -> RunReport:
+        argv: Sequence[str] = (), observe: Observer | None = None) -> RunReport:
     """Simulate ``loaded`` and write its result; returns the report of a complete run.
+
+    ``observe(model, recorder)``, if given, is called once the model is wired
+    to its recorder and before it runs (benchmarks add periodic probes there).
 
     Raises
     ------
     OutputError
-        Before anything is simulated, if the result cannot be written.
+        Before anything is simulated, if the result cannot be written; or
+        when writing fails during the run (e.g. the disk is full), after
+        marking the ``.part`` failed (it keeps every block written before).
     KeyboardInterrupt, Terminated
         After marking the ``.part`` as interrupted.
     """
@@ -94,17 +110,33 @@ def run(loaded: LoadedConfig, out_dir: Path, *, force: bool = False, progress: b
     model = build_model(cfg, entropy)
     store_matrix = model.expected_frames() * len(model.ids) <= cfg.record.outcome_matrix_max_cells
     attrs = {**_root_attrs(cfg, entropy), **model.attrs()}
-    recorder = Recorder(final, model.ids, model.variables(), store_outcome_matrix=store_matrix, root_attrs=attrs)
-    with recorder, _sigterm_as_interrupt():
-        recorder.write_provenance(provenance.collect(
-            loaded.text, str(loaded.path), cfg.model_dump_json(), entropy, list(argv)))
-        model.attach_recorder(recorder)
-        with _progress_bar(model, cfg.duration_s, progress):
-            model.run(cfg.duration_s)
-        wall = time.perf_counter() - wall0
-        path = recorder.finish({"sim_time_s": cfg.duration_s, "wall_time_s": wall, "n_frames": model.n_frames})
+    part = final.with_name(final.name + ".part")
+    try:
+        recorder = Recorder(final, model.ids, model.variables(), store_outcome_matrix=store_matrix,
+                            root_attrs=attrs)
+    except OSError as exc:
+        raise OutputError(f"{part}: cannot create the result file ({_reason(exc)})") from None
+    try:
+        with recorder, _sigterm_as_interrupt():
+            recorder.write_provenance(provenance.collect(
+                loaded.text, str(loaded.path), cfg.model_dump_json(), entropy, list(argv)))
+            model.attach_recorder(recorder)
+            if observe is not None:
+                observe(model, recorder)
+            with _progress_bar(model, cfg.duration_s, progress):
+                model.run(cfg.duration_s)
+            wall = time.perf_counter() - wall0
+            path = recorder.finish({"sim_time_s": cfg.duration_s, "wall_time_s": wall, "n_frames": model.n_frames})
+    except OSError as exc:  # HDF5 and the file system report a full disk or a lost mount as OSError
+        kept = f"the partial result is kept as {part}" if part.exists() else f"{part} is gone"
+        raise OutputError(f"writing the result failed ({_reason(exc)}); {kept}") from None
     collided = int(recorder.outcome_totals()[Outcome.COLLIDED])
     return RunReport("complete", str(path), str(entropy), cfg.duration_s, wall, model.n_frames, collided)
+
+
+def _reason(exc: OSError) -> str:
+    """``strerror`` (e.g. "No space left on device") or, for HDF5's OSErrors, the message."""
+    return exc.strerror or " ".join(str(exc).split())[:300]
 
 
 def build_model(cfg: SimConfig, entropy: int) -> RunModel:

@@ -1,0 +1,174 @@
+"""Soak: a long ``cosim run`` with the resident set size sampled along the way.
+
+``python benchmarks/soak.py`` simulates an hour (3600 s) of N = 50 kinematic
+drones on the physical medium (the main experiment's firmware in a grid) and
+samples the process RSS every ``--every-s`` simulated seconds. It writes the
+curve to ``benchmarks/out/soak.json`` and ``benchmarks/out/soak.png`` and
+prints start, peak and end RSS, wall and CPU time. Nothing about time is
+asserted; the result file goes to a temporary directory and is deleted
+unless ``--keep DIR`` is given. ``tests/test_hardening_soak.py`` runs a short
+version and bounds the growth after the warm-up by the recorder's buffers.
+
+Run it niced on a shared machine: ``nice -n 10 .venv/bin/python benchmarks/soak.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import tempfile
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+BASE_CONFIG = ROOT / "configs" / "n5_quincunx.toml"
+OUT = ROOT / "benchmarks" / "out"
+MIB = 2**20
+HDF5_CHUNK_CACHE_BYTES = 2**20
+"""h5py's default raw-data chunk cache per open dataset (rdcc_nbytes)."""
+
+
+def rss_bytes() -> int:
+    """Current resident set size of this process (Linux ``/proc/self/statm``)."""
+    with open("/proc/self/statm") as fh:
+        return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+def recorder_buffer_bytes(recorder: Any) -> int:
+    """Bytes of the NumPy blocks a :class:`cosim.recorder.Recorder` buffers before each write.
+
+    Samples (one block per variable plus time), frames (start, end, sender,
+    payload, outcome codes) and the per-agent totals: all preallocated, so
+    their pages are touched during the first block and never grow after.
+    """
+    frames = recorder._frames  # the recorder's own blocks; read-only use
+    arrays = [recorder._t_buf, *recorder._bufs.values(),
+              frames.start, frames.end, frames.sender, frames.payload, frames.codes, frames.totals]
+    return int(sum(a.nbytes for a in arrays))
+
+
+def hdf5_cache_bound_bytes(recorder: Any) -> int:
+    """Upper bound of HDF5's raw-data chunk caches: one full cache per growing dataset."""
+    f = recorder._file
+    n = 0
+
+    def count(_name: str, obj: Any) -> None:
+        nonlocal n
+        if hasattr(obj, "maxshape") and obj.maxshape and obj.maxshape[0] is None:
+            n += 1
+
+    f.visititems(count)
+    return n * HDF5_CHUNK_CACHE_BYTES
+
+
+@dataclass
+class Curve:
+    """RSS samples of one run against simulated and wall time."""
+
+    sim_s: list[float] = field(default_factory=list)
+    wall_s: list[float] = field(default_factory=list)
+    rss_mib: list[float] = field(default_factory=list)
+    buffer_mib: float = 0.0
+    cache_bound_mib: float = 0.0
+
+    def probe(self, t0: float, partial: Path | None = None) -> Any:
+        """A ``call_every`` action that appends one sample (and rewrites ``partial``, if given)."""
+        def sample(t: float) -> None:
+            self.sim_s.append(t)
+            self.wall_s.append(time.perf_counter() - t0)
+            self.rss_mib.append(rss_bytes() / MIB)
+            if partial is not None:  # an interrupted soak still leaves its curve so far
+                partial.write_text(json.dumps(asdict(self)))
+        return sample
+
+
+def soak_config(n: int, duration_s: float, seed: int) -> list[str]:
+    """``--set`` overrides of the main experiment: N drones in a 1 m grid, kinematic, physical medium."""
+    return [f"name=soak_n{n}", f"seed={seed}", f"duration_s={duration_s!r}", 'formation.kind="grid"',
+            f"formation.count={n}", 'dynamics.model="kinematic"', 'radio.medium="physical"']
+
+
+def soak(n: int, duration_s: float, every_s: float, seed: int = 1, keep: Path | None = None,
+         partial: Path | None = None) -> tuple[Curve, dict[str, Any]]:
+    """Run the soak in this process; the RSS curve and the run report (with the file size)."""
+    from cosim.config.loader import load_config
+    from cosim.runner import run
+
+    loaded = load_config(BASE_CONFIG, soak_config(n, duration_s, seed))
+    curve = Curve()
+    t0 = time.perf_counter()
+
+    def observe(model: Any, recorder: Any) -> None:
+        curve.buffer_mib = recorder_buffer_bytes(recorder) / MIB
+        curve.cache_bound_mib = hdf5_cache_bound_bytes(recorder) / MIB
+        model.call_every(every_s, curve.probe(t0, partial))
+
+    with tempfile.TemporaryDirectory(prefix="cosim-soak-") as tmp:
+        report = run(loaded, keep or Path(tmp), force=True, progress=False, observe=observe)
+        return curve, {**asdict(report), "file_mib": Path(report.output).stat().st_size / MIB}
+
+
+def summary(curve: Curve, warmup_s: float) -> dict[str, float]:
+    """Start, peak and end RSS, and the growth from the end of the warm-up to the end, MiB."""
+    rss = np.asarray(curve.rss_mib)
+    after = rss[np.asarray(curve.sim_s) >= warmup_s]
+    return {"rss_start_mib": float(rss[0]), "rss_peak_mib": float(rss.max()), "rss_end_mib": float(rss[-1]),
+            "rss_after_warmup_mib": float(after[0]), "growth_after_warmup_mib": float(after.max() - after[0])}
+
+
+def plot(curve: Curve, path: Path, title: str) -> None:
+    """RSS against simulated time."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(8.0, 4.0), layout="constrained")
+    ax = fig.subplots()
+    ax.plot(curve.sim_s, curve.rss_mib, lw=1.0)
+    ax.set_xlabel("simulated time [s]")
+    ax.set_ylabel("RSS [MiB]")
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    fig.savefig(path, dpi=120)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command line; see the module docstring."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--n", type=int, default=50, help="drones (default 50)")
+    p.add_argument("--duration-s", type=float, default=3600.0, help="simulated seconds (default 3600)")
+    p.add_argument("--every-s", type=float, default=10.0, help="RSS sample period, simulated s (default 10)")
+    p.add_argument("--warmup-s", type=float, default=120.0, help="simulated s before growth is measured")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--keep", type=Path, help="write the result file into this directory and keep it")
+    p.add_argument("--out", type=Path, default=OUT, help="where soak.json and soak.png go")
+    args = p.parse_args(argv)
+    load0 = os.getloadavg()
+    cpu0 = time.process_time()
+    args.out.mkdir(parents=True, exist_ok=True)
+    curve, report = soak(args.n, args.duration_s, args.every_s, args.seed, args.keep, args.out / "soak.partial.json")
+    cpu = time.process_time() - cpu0
+    stats = summary(curve, args.warmup_s)
+    record = {
+        "n": args.n, "duration_s": args.duration_s, "fidelity": "kinematic, physical medium",
+        "cpu_s": cpu, "wall_s": curve.wall_s[-1], "peak_rss_mib_getrusage": resource.getrusage(
+            resource.RUSAGE_SELF).ru_maxrss / 1024, "loadavg_before": load0, "loadavg_after": os.getloadavg(),
+        "recorder_buffers_mib": curve.buffer_mib, "hdf5_chunk_cache_bound_mib": curve.cache_bound_mib,
+        **stats, "report": report, "curve": asdict(curve),
+    }
+    (args.out / "soak.json").write_text(json.dumps(record, indent=1))
+    plot(curve, args.out / "soak.png", f"soak: N = {args.n}, {args.duration_s:g} s simulated, kinematic")
+    print(f"N={args.n} {args.duration_s:g} sim-s: wall {record['wall_s']:.0f} s, CPU {cpu:.0f} s; RSS start "
+          f"{stats['rss_start_mib']:.1f} MiB, peak {stats['rss_peak_mib']:.1f}, end {stats['rss_end_mib']:.1f}, "
+          f"growth after {args.warmup_s:g} s warm-up {stats['growth_after_warmup_mib']:.1f} MiB "
+          f"(recorder buffers {curve.buffer_mib:.1f} MiB, HDF5 chunk-cache bound {curve.cache_bound_mib:.0f} MiB)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
