@@ -151,6 +151,14 @@ def set_attrs(obj: h5py.File | h5py.Group | h5py.Dataset, attrs: Mapping[str, An
         obj.attrs[key] = attr_value(key, value)
 
 
+@dataclass(frozen=True)
+class LinkSpec:
+    """Link-table layout (:mod:`cosim.h5links`): window length, s, and the most rows written."""
+
+    window_s: float = 1.0
+    max_rows: int = 10_000_000
+
+
 class FrameLog:
     """Buffers and datasets of the ``radio`` group, one row per frame.
 
@@ -160,7 +168,11 @@ class FrameLog:
     :meth:`cosim.recorder.Recorder.frame` down to a few buffer assignments.
     """
 
-    def __init__(self, f: h5py.File, agent_ids: tuple[str, ...], store_matrix: bool, rows: int) -> None:
+    def __init__(
+        self, f: h5py.File, agent_ids: tuple[str, ...], store_matrix: bool, rows: int, links: LinkSpec
+    ) -> None:
+        from cosim.h5links import LinkLog
+
         g = f.create_group("radio", track_order=True)
         n = len(agent_ids)
         g.attrs["outcome_matrix"] = "full" if store_matrix else "omitted"
@@ -186,6 +198,7 @@ class FrameLog:
         self.totals_dset.dims[1].attach_scale(code)
         long_name = "frames per receiving agent and outcome (written when the run ends)"
         set_attrs(self.totals_dset, {"units": "1", "long_name": long_name})
+        self.links = LinkLog(g, n, links.window_s, links.max_rows)
 
     def bad_frame(self, tx_start: float, tx_end: float, sender: int, payload_bytes: int) -> None:
         """Raise the ValueError for a frame whose scalars are out of range."""
@@ -223,6 +236,7 @@ class FrameLog:
         if self.matrix is not None:
             blocks.append((self.matrix, codes))
         append(blocks, n0)
+        self.links.add(self.start[:k], self.sender[:k], codes)
         self.written, self.k = n0 + k, 0
 
     @staticmethod
@@ -233,8 +247,9 @@ class FrameLog:
         raise ValueError(f"frame {n0 + bad}: outcome codes must be 0..{N_OUTCOMES - 1}, got {codes[bad].tolist()}")
 
     def write_totals(self) -> None:
-        """Store the per-agent totals accumulated so far."""
+        """At the end of the run: store the per-agent totals and every link window still open."""
         self.totals_dset[...] = self.totals
+        self.links.close()
 
 
 def _count_name(outcome: Outcome) -> str:

@@ -51,6 +51,7 @@ class Recorder:
     root_attrs : root attributes (title, cosim_version, seed_entropy as str, ...).
         ``schema_version`` defaults to :data:`SCHEMA_VERSION` and must equal it.
     flush_rows : rows buffered per signal before a block is written.
+    links : window and size bound of the who-heard-whom link table (:mod:`cosim.h5links`).
 
     Raises
     ------
@@ -74,6 +75,7 @@ class Recorder:
         store_outcome_matrix: bool,
         root_attrs: Mapping[str, Any],
         flush_rows: int = 1024,
+        links: h5.LinkSpec = h5.LinkSpec(),
     ) -> None:
         self.final_path = Path(final_path)
         if self.final_path.name.endswith(".part"):
@@ -93,7 +95,7 @@ class Recorder:
             self._file.attrs["status"] = "running"
             self._file.attrs["created_utc"] = h5.now_utc()
             self._init_samples()
-            self._frames = h5.FrameLog(self._file, self._agent_ids, store_outcome_matrix, flush_rows)
+            self._frames = h5.FrameLog(self._file, self._agent_ids, store_outcome_matrix, flush_rows, links)
             self._events = h5.EventLog(self._file, self._agent_ids, flush_rows)
             self._file.flush()
         except BaseException:

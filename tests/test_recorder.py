@@ -203,7 +203,7 @@ def test_abort_keeps_part_readable(tmp_path: Path) -> None:
         assert f.attrs["status"] == "interrupted"
         assert f.attrs["error_message"] == "KeyboardInterrupt()"
         assert f["time"].shape == (250,)
-        np.testing.assert_array_equal(f["radio/agent_outcome_counts"][1], [1, 0, 0, 0, 0, 0, 0])
+        np.testing.assert_array_equal(f["radio/agent_outcome_counts"][1], [1] + [0] * (N_OUTCOMES - 1))
 
 
 @pytest.mark.parametrize(("exc", "status"), [(RuntimeError("boom"), "failed"), (KeyboardInterrupt(), "interrupted")])
@@ -342,3 +342,60 @@ def test_provenance_collect(tmp_path: Path) -> None:
     assert items["git_dirty"] in {"true", "false", "unknown"}
     assert provenance.git_state(tmp_path) == ("unknown", "unknown")
     assert items["created_utc"].endswith("Z")
+
+
+def _link_run(path: Path, n_frames: int, *, rows: int, links: object = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Frames 4 ms apart (250 per 1 s window) with random codes; returns (tx_start, sender, codes)."""
+    from cosim.h5layout import LinkSpec
+
+    rng = np.random.default_rng(3)
+    rec = Recorder(path, IDS, VARIABLES, store_outcome_matrix=True, root_attrs=ROOT, flush_rows=rows,
+                   links=links if links is not None else LinkSpec())
+    starts, senders, logged = np.arange(n_frames) * 0.004, [], []
+    for k, t in enumerate(starts):
+        sender, codes = outcomes_for(k, rng)
+        codes[rng.random(5) < 0.2] = Outcome.BURST_LOST
+        codes[sender] = Outcome.SENDER
+        rec.frame(float(t), float(t) + 0.001, sender, 10, codes)
+        senders.append(sender)
+        logged.append(codes)
+        if k == 300:
+            rec.flush()  # an early flush splits window 1 over two blocks
+    rec.finish({})
+    return starts, np.array(senders), np.array(logged)
+
+
+def test_link_table_counts_heard_delivered_and_sent_per_window(tmp_path: Path) -> None:
+    """Summed rows per (window, sender, receiver) equal direct counts of the logged codes."""
+    from cosim.analysis.connectivity import link_table
+    from cosim.radio.outcomes import HEARD
+
+    path = tmp_path / "links.h5"
+    starts, senders, codes = _link_run(path, 1000, rows=64)
+    with xr.open_dataset(path, group="radio", engine="h5netcdf") as radio:
+        assert radio.attrs["link_table"] == "complete"
+        table = link_table(radio)
+        assert len(np.unique(radio["link_window"].values)) < radio.sizes["link"]  # several rows per window
+    window = np.floor(starts / 1.0).astype(int)
+    assert sorted(table) == sorted(set(window.tolist()))
+    for w, (s, r, heard, delivered) in table.items():
+        frames = window == w
+        for j, i, h, d in zip(s, r, heard, delivered):
+            mine = frames & (senders == j)
+            if i == j:
+                assert h == mine.sum() and d == 0
+            else:
+                assert h == np.isin(codes[mine, i], HEARD).sum() and d == (codes[mine, i] == Outcome.DELIVERED).sum()
+        assert sum(h for j, i, h in zip(s, r, heard) if i == j) == frames.sum()
+
+
+def test_link_table_stops_at_its_row_bound(tmp_path: Path) -> None:
+    """Past max_rows no further window is written and the group says where it was truncated."""
+    from cosim.h5layout import LinkSpec
+
+    path = tmp_path / "links.h5"
+    _link_run(path, 1000, rows=100, links=LinkSpec(window_s=1.0, max_rows=40))
+    with h5py.File(path, "r") as f:
+        assert f["radio"].attrs["link_table"].startswith("truncated before window")
+        assert 0 < f["radio/link"].shape[0] <= 40
+        assert set(f["radio/link_window"][:].tolist()) == {0}

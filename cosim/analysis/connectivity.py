@@ -4,7 +4,7 @@ From the outcome matrix (``radio/outcome``, frames x agents) and the senders:
 
 * the *heard* graph has an edge ``j -> i`` weighted by the frames from j delivered at i;
 * j is *audible* at i if some frame of j reached i above sensitivity while i was
-  listening (delivered, collided or lost): a collision hides a frame, not a link;
+  listening (delivered, collided, lost or burst-lost): a collision hides a frame, not a link;
 * j is *out of range* of i if some frame of j was below sensitivity at i.
 
 A *hidden-terminal pair* {a, c} is audible in neither direction, has been seen
@@ -25,11 +25,11 @@ import xarray as xr
 from numpy.typing import NDArray
 
 from cosim.analysis.windows import window_edges, window_index
-from cosim.radio.outcomes import Outcome
+from cosim.radio.outcomes import HEARD, Outcome
 
 IntArray = NDArray[np.int64]
 BoolMatrix = NDArray[np.bool_]
-AUDIBLE_CODES = (Outcome.DELIVERED, Outcome.COLLIDED, Outcome.LOST)
+AUDIBLE_CODES = HEARD
 
 
 @dataclass(frozen=True)
@@ -153,3 +153,99 @@ def connectivity(
         window_connectivity(sender[idx == k], outcome[idx == k], ids, float(edges[k]), float(edges[k + 1]))
         for k in range(edges.size - 1)
     ]
+
+
+def link_table(radio: xr.Dataset) -> dict[int, tuple[IntArray, IntArray, IntArray, IntArray]]:
+    """The result's link table (:mod:`cosim.h5links`), duplicates summed, per window index.
+
+    Returns
+    -------
+    dict
+        window index -> (sender, receiver, heard, delivered), each shape (links,),
+        the self rows ``j -> j`` (frames sent) included.
+    """
+    if "link_window" not in radio:
+        raise ValueError("no link table in this file (radio/link_* written since the fidelity medium)")
+    n = radio.sizes["agent"]
+    w = radio["link_window"].values.astype(np.int64)
+    key = (w * n + radio["link_sender"].values) * n + radio["link_receiver"].values
+    keys, inverse = np.unique(key, return_inverse=True)
+    heard = np.bincount(inverse, radio["link_heard"].values, minlength=keys.size).astype(np.int64)
+    delivered = np.bincount(inverse, radio["link_delivered"].values, minlength=keys.size).astype(np.int64)
+    window, rest = np.divmod(keys, n * n)
+    sender, receiver = np.divmod(rest, n)
+    bounds = np.flatnonzero(np.diff(window)) + 1
+    out = {}
+    for part in np.split(np.arange(keys.size), bounds):
+        if part.size:
+            out[int(window[part[0]])] = (sender[part], receiver[part], heard[part], delivered[part])
+    return out
+
+
+def sparse_hidden_pairs(sender: IntArray, receiver: IntArray, n: int) -> list[tuple[int, int]]:
+    """:func:`hidden_terminal_pairs` on a sparse audible relation, every non-audible pair taken as out of range.
+
+    Parameters
+    ----------
+    sender, receiver : the audible links ``sender -> receiver`` (no self links), shape (links,).
+    n : number of agents.
+    """
+    from scipy.sparse import coo_matrix
+
+    a = coo_matrix((np.ones(sender.size), (sender, receiver)), shape=(n, n)).tocsr()
+    common = (a @ a.T).tocoo()  # [p, q] > 0: some b hears both p and q
+    linked = set(zip(sender.tolist(), receiver.tolist()))
+    pairs = {
+        (p, q) for p, q in zip(common.row.tolist(), common.col.tolist())
+        if p < q and (p, q) not in linked and (q, p) not in linked
+    }
+    return sorted(pairs)
+
+
+def connectivity_from_links(radio: xr.Dataset) -> list[WindowConnectivity]:
+    """:func:`connectivity` from the link table, for files without the outcome matrix.
+
+    Nodes of a window are the agents that sent or heard in it; a pair that is not
+    audible in either direction counts as out of range (the table keeps no
+    below-sensitivity counts), which differs from :func:`connectivity` only for
+    pairs whose every frame found the receiver busy or down.
+    """
+    ids = [str(a) for a in radio["agent"].values]
+    n, window_s = len(ids), float(radio.attrs["link_window_s"])
+    out = []
+    for w, (sender, receiver, heard, delivered) in sorted(link_table(radio).items()):
+        own = sender == receiver
+        up = np.zeros(n, dtype=bool)
+        up[sender[own]] = True
+        up[receiver] = True
+        link = ~own & (heard > 0)
+        graph = nx.DiGraph()
+        graph.add_nodes_from(ids[i] for i in np.flatnonzero(up))
+        got = link & (delivered > 0)
+        graph.add_weighted_edges_from(
+            (ids[j], ids[i], int(d)) for j, i, d in zip(sender[got].tolist(), receiver[got].tolist(), delivered[got])
+        )
+        pairs = [(ids[a], ids[c]) for a, c in sparse_hidden_pairs(sender[link], receiver[link], n)]
+        out.append(WindowConnectivity(
+            w * window_s, (w + 1) * window_s, graph, nx.number_weakly_connected_components(graph),
+            nx.number_strongly_connected_components(graph), _diameter(graph), pairs,
+        ))
+    return out
+
+
+def connectivity_summary(windows: Sequence[WindowConnectivity]) -> dict[str, float | int | None]:
+    """Scalars over windows: mean components, median finite diameter, connected fraction, hidden pairs."""
+    if not windows:
+        return {"connectivity_windows": 0}
+    diam = np.array([w.diameter for w in windows])
+    finite = diam[np.isfinite(diam)]
+    return {
+        "connectivity_windows": len(windows),
+        "connectivity_window_s": windows[0].end_s - windows[0].start_s,
+        "weak_components_mean": float(np.mean([w.n_weak_components for w in windows])),
+        "strong_components_mean": float(np.mean([w.n_strong_components for w in windows])),
+        "strongly_connected_fraction": float(np.mean(np.isfinite(diam))),
+        "diameter_median_hops": float(np.median(finite)) if finite.size else None,
+        "hidden_pairs_mean": float(np.mean([len(w.hidden_pairs) for w in windows])),
+        "heard_edges_mean": float(np.mean([w.graph.number_of_edges() for w in windows])),
+    }

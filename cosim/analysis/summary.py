@@ -25,6 +25,8 @@ SYNC_THRESHOLD = 0.99
 SLOT_THRESHOLD = 0.5
 WINDOW_S = 10.0
 OUTCOME_COUNTS = ("delivered", "collided", "below_sensitivity", "lost", "receiver_busy")
+FIDELITY_COUNTS = ("burst_lost",)  # receptions too; absent from files written before the fidelity medium
+MAX_LINK_ROWS = 2_000_000  # networkx over more links per file would dominate `cosim summary`
 
 
 def summarize(path: str | Path) -> dict[str, Any]:
@@ -49,6 +51,19 @@ def summarize(path: str | Path) -> dict[str, Any]:
     out.update(_distance_summary(t, ds, present))
     out.update(_formation_summary(ds, present))
     out.update(_radio_summary(radio, tx_settle_s))
+    out.update(_connectivity_summary(radio))
+    return out
+
+
+def _connectivity_summary(radio: xr.Dataset) -> dict[str, Any]:
+    """Who-hears-whom per link window (components, diameter, hidden terminals), from the link table."""
+    from cosim.analysis.connectivity import connectivity_from_links, connectivity_summary  # imports windows -> us
+
+    status = str(radio.attrs.get("link_table", "absent"))
+    out: dict[str, Any] = {"link_table": status}
+    if "link_window" not in radio or radio.sizes["link"] > MAX_LINK_ROWS:
+        return out
+    out.update(connectivity_summary(connectivity_from_links(radio)))
     return out
 
 
@@ -102,7 +117,8 @@ def _radio_summary(radio: xr.Dataset, settle_s: float) -> dict[str, Any]:
         windows["before_settle"] = start < settle_s
         windows["after_settle"] = start >= settle_s
     for name, mask in windows.items():
-        counts = {k: int(radio[f"n_{k}"].values[mask].sum()) for k in OUTCOME_COUNTS}
+        names = (*OUTCOME_COUNTS, *(k for k in FIDELITY_COUNTS if f"n_{k}" in radio))
+        counts = {k: int(radio[f"n_{k}"].values[mask].sum()) for k in names}
         receptions = sum(counts.values())
         out[f"frames_{name}"] = int(mask.sum())
         out[f"frames_overlapping_fraction_{name}"] = float(overlapped[mask].mean()) if mask.any() else None

@@ -29,5 +29,8 @@ class Outcome(IntEnum):
     OTHER_CHANNEL = 8
 
 
+HEARD = (Outcome.DELIVERED, Outcome.COLLIDED, Outcome.LOST, Outcome.BURST_LOST)
+"""Outcomes of a frame that reached a listening receiver above sensitivity: the link exists."""
+
 N_OUTCOMES = len(Outcome)
 FLAG_MEANINGS = " ".join(o.name.lower() for o in Outcome)

@@ -1,0 +1,108 @@
+"""The link table of a result file: who heard whom, per time window, without the outcome matrix.
+
+For every window of ``link_window_s`` (frames assigned by ``tx_start``) and
+every directed link ``sender -> receiver`` that carried at least one frame
+above sensitivity to a listening receiver (:data:`~cosim.radio.outcomes.HEARD`),
+one row in the ``radio`` group along dimension ``link``: ``link_window``,
+``link_sender``, ``link_receiver``, ``link_heard`` (such frames) and
+``link_delivered`` (of which delivered); the row ``sender -> sender`` counts the
+frames the agent sent in the window, so that agents nobody heard still appear.
+A (window, sender, receiver) may
+appear in more than one row if its window was flushed early; readers sum them.
+
+The table is what the who-hears-whom graphs of a range-limited swarm need
+when the outcome matrix is too big to keep (N = 1000 at 10 Hz: 6e8 cells per
+minute, but ~1e4 links per window). Its size is bounded: once ``max_rows``
+would be exceeded (a large swarm in one collision domain hears on every
+pair), no further windows are written and the group attribute ``link_table``
+says ``truncated``. Swarms of more than :data:`MAX_DENSE_AGENTS` agents get no
+table (``omitted``): windows are accumulated as dense (n, n) counts.
+"""
+
+from __future__ import annotations
+
+import math
+
+import h5py
+import numpy as np
+from numpy.typing import NDArray
+
+from cosim.h5layout import append, var_maker
+from cosim.radio.outcomes import HEARD
+
+MAX_DENSE_AGENTS = 4096
+_HEARD_LUT = np.zeros(256, dtype=bool)  # indexed by the code as uint8
+_HEARD_LUT[[int(o) for o in HEARD]] = True
+
+
+class LinkLog:
+    """Accumulates frame blocks into per-window link counts and appends closed windows.
+
+    Parameters
+    ----------
+    g : the ``radio`` group.
+    n_agents : number of agents.
+    window_s : window length, s (> 0).
+    max_rows : most rows ever written.
+    """
+
+    def __init__(self, g: h5py.Group, n_agents: int, window_s: float, max_rows: int) -> None:
+        if not window_s > 0 or max_rows < 0:
+            raise ValueError(f"need link_window_s > 0 and max_link_rows >= 0, got {window_s!r}, {max_rows!r}")
+        self._n, self._window_s, self._max_rows = n_agents, window_s, max_rows
+        self._g = g
+        self.enabled = n_agents <= MAX_DENSE_AGENTS
+        g.attrs["link_table"] = "complete" if self.enabled else "omitted"
+        g.attrs["link_window_s"] = window_s
+        self._open: dict[int, tuple[NDArray[np.int64], NDArray[np.int64]]] = {}  # window -> (heard, delivered)
+        self.written = 0
+        if self.enabled:
+            scale = g.create_dataset("link", shape=(0,), maxshape=(None,), dtype="i8", chunks=(4096,))
+            scale.make_scale("link")
+            var = var_maker(g, scale, 4096)
+            self._dsets = [
+                var("link_window", "i4", None, f"window index: tx_start in [k, k + 1) x {window_s} s"),
+                var("link_sender", "i4", None, "sending agent, as an index into agent", index_of="agent"),
+                var("link_receiver", "i4", None, "receiving agent, as an index into agent", index_of="agent"),
+                var("link_heard", "i4", "1", "frames above sensitivity at a listening receiver"),
+                var("link_delivered", "i4", "1", "frames delivered"),
+            ]
+
+    def add(self, tx_start: NDArray[np.float64], sender: NDArray[np.int32], codes: NDArray[np.int8]) -> None:
+        """Count one block of frames (rows of ``codes``, shape (k, n)) and write the windows it closed."""
+        if not self.enabled or not len(sender):
+            return
+        n = self._n
+        window = np.floor(tx_start / self._window_s).astype(np.int64)
+        heard = _HEARD_LUT[codes.view(np.uint8)]
+        flat = sender.astype(np.int64)[:, None] * n + np.arange(n)
+        delivered = codes == 0
+        for w in np.unique(window).tolist():
+            rows = window == w
+            h = np.bincount(flat[rows][heard[rows]], minlength=n * n)
+            h += np.bincount(sender[rows].astype(np.int64) * (n + 1), minlength=n * n)  # frames sent
+            d = np.bincount(flat[rows][delivered[rows]], minlength=n * n)
+            if w in self._open:
+                self._open[w][0][:] += h
+                self._open[w][1][:] += d
+            else:
+                self._open[w] = (h, d)
+        # frames end in order and last at most milliseconds: a window two behind the oldest is complete
+        self.close(before=int(window.min()) - 1)
+
+    def close(self, before: float = math.inf) -> None:
+        """Write the windows with index below ``before`` (all by default)."""
+        for w in sorted(k for k in self._open if k < before):
+            heard, delivered = self._open.pop(w)
+            idx = np.flatnonzero(heard)
+            if self._max_rows < 0 or self.written + idx.size > self._max_rows:
+                if self._max_rows >= 0:
+                    self._g.attrs["link_table"] = f"truncated before window {w}"
+                self._max_rows = -1  # nothing more, not even a smaller later window
+                continue
+            sender, receiver = np.divmod(idx, self._n)
+            n0 = self.written
+            block = [np.full(idx.size, w), sender, receiver, heard[idx], delivered[idx]]
+            append([(self._g["link"], np.arange(n0, n0 + idx.size)), *zip(self._dsets, block)], n0)
+            self.written = n0 + idx.size
+
