@@ -12,6 +12,7 @@ from scipy.integrate import solve_ivp
 from cosim.config import load_config
 from cosim.config.flight import DisturbanceConfig, QuadrotorConfig
 from cosim.config.models import DynamicsConfig, DynamicsKind
+from cosim.dynamics import quadrotor_kernel
 from cosim.dynamics.controller import Gains, velocity_loop
 from cosim.dynamics.quadrotor import QuadrotorDynamics
 from cosim.dynamics.rigid_body import Airframe, euler_zyx, quaternion_from_euler
@@ -24,14 +25,14 @@ CALM = DisturbanceConfig(gust_std_m_s=0.0, thrust_noise_fraction=0.0)
 Command = Callable[[int, FloatArray], FloatArray]
 
 
-def _swarm(positions: list[list[float]], cfg: DynamicsConfig | None = None,
-           seed: int = 5) -> tuple[QuadrotorDynamics, SwarmState, list[tuple[int, str]]]:
+def _swarm(positions: list[list[float]], cfg: DynamicsConfig | None = None, seed: int = 5,
+           compiled: bool | None = None) -> tuple[QuadrotorDynamics, SwarmState, list[tuple[int, str]]]:
     """Drones flying from ``positions`` (calm air by default); crashes are collected in the list."""
     state = SwarmState.empty(len(positions))
     state.position[:] = positions
     crashes: list[tuple[int, str]] = []
     dyn = QuadrotorDynamics(cfg or DynamicsConfig(model=DynamicsKind.QUADROTOR, disturbances=CALM), state, seed,
-                            lambda i, cause: crashes.append((i, cause)))
+                            lambda i, cause: crashes.append((i, cause)), compiled=compiled)
     for i in range(len(positions)):
         state.set_status(i, Status.FLYING)
         dyn.revive(i)
@@ -61,6 +62,25 @@ def test_hover_thrust_equals_weight() -> None:
     assert thrust == pytest.approx(0.027 * 9.81, rel=1e-6)
     assert np.abs(state.velocity).max() < 1e-6 and np.abs(state.attitude[0, 1:]).max() < 1e-7
     assert state.position[0, 2] == pytest.approx(1.0, abs=1e-6)
+
+
+@pytest.mark.skipif(not quadrotor_kernel.AVAILABLE, reason="numba is not installed")
+def test_compiled_step_equals_the_numpy_path() -> None:
+    """Gusts, motor noise, downwash from a drone above and saturating manoeuvres: both paths agree."""
+    cfg = DynamicsConfig(model=DynamicsKind.QUADROTOR)  # default disturbances
+    runs = []
+    for compiled in (False, True):
+        dyn, state, crashes = _swarm([[0.0, 0.0, 1.0], [0.05, 0.0, 1.3], [1.0, 1.0, 1.0]], cfg, compiled=compiled)
+        dyn.set_yaw_setpoint(2, 1.0)
+        # full-speed reversals every 0.3 s saturate the motors (the tick-by-tick branch)
+        path = _fly(dyn, state, 3.0, lambda k, p: np.tile([[1.0 if (k // 30) % 2 else -1.0, 0.5, 0.0]], (3, 1)))
+        runs.append((path, state.attitude.copy(), dyn.z.copy(), dyn.velocity_pid.copy(), crashes))
+    (p0, q0, z0, v0, c0), (p1, q1, z1, v1, c1) = runs
+    np.testing.assert_allclose(p1, p0, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(q1, q0, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(z1, z0, rtol=0, atol=1e-9 * np.abs(z0).max())
+    np.testing.assert_allclose(v1, v0, rtol=0, atol=1e-9)
+    assert c1 == c0 and np.abs(p0[-1] - p0[0]).max() > 0.3
 
 
 def test_free_fall_matches_g_t_squared() -> None:

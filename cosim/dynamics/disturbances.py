@@ -107,7 +107,12 @@ class Disturbances:
             ou_step(self.gust, self._gusts.next(), self._decay)
         return self.gust if self._calm_mean else self.wind_mean + self.gust
 
+    def motor_noise(self) -> FloatArray | None:
+        """This step's relative thrust noise (n, 4), or None without motor noise."""
+        return None if self._motor is None else self._motor.next()
+
     def kick_motors(self, f: FloatArray) -> None:
         """Add this step's thrust noise to the motor thrusts ``f`` (n, 4), N, in place."""
-        if self._motor is not None:
-            f += f * self._motor.next()
+        noise = self.motor_noise()
+        if noise is not None:
+            f += f * noise

@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cosim.config.models import DynamicsConfig, FailMode
-from cosim.dynamics import PositionEstimate
+from cosim.dynamics import PositionEstimate, quadrotor_kernel
 from cosim.dynamics.controller import (
     Gains, TickMaps, Watchdog, run_ticks, velocity_loop, watchdog_phase, wrap_yaw_error,
 )
@@ -94,6 +94,8 @@ class QuadrotorDynamics:
     entropy : root seed of the disturbance streams.
     on_crash : ``on_crash(agent, cause)`` once per crash, cause ``ground_impact``, ``flip``
         or ``collision``; the drone's motors stop from then on.
+    compiled : step with the compiled kernel (:mod:`cosim.dynamics.quadrotor_kernel`) while
+        every drone flies; default: when numba is installed. False runs the NumPy path only.
 
     Raises
     ------
@@ -101,7 +103,8 @@ class QuadrotorDynamics:
         If ``cfg.step_s`` is not a whole number of controller ticks.
     """
 
-    def __init__(self, cfg: DynamicsConfig, state: SwarmState, entropy: int, on_crash: CrashSink) -> None:
+    def __init__(self, cfg: DynamicsConfig, state: SwarmState, entropy: int, on_crash: CrashSink,
+                 compiled: bool | None = None) -> None:
         ticks_per_step = cfg.step_s * cfg.controller.attitude_rate_hz
         ticks = round(ticks_per_step)
         if ticks < 1 or abs(ticks - ticks_per_step) > 1e-6:
@@ -142,6 +145,12 @@ class QuadrotorDynamics:
         self._collide2 = (2.0 * cfg.quadrotor.rotor_radius_m) ** 2
         self._cos_flip = float(np.cos(cfg.quadrotor.flip_tilt_rad))
         self._tan_cone = float(np.tan(cfg.disturbances.downwash_half_angle_rad))
+        if compiled and not quadrotor_kernel.AVAILABLE:
+            raise ValueError("compiled=True needs numba, which is not installed")
+        self.compiled = quadrotor_kernel.AVAILABLE if compiled is None else compiled
+        self._kernel_args = self._kernel_constants() if self.compiled else ()
+        self._dv = np.empty((n, 3))
+        self._no_noise = np.zeros((n, 4))
 
     # -- life cycle -------------------------------------------------------------------
 
@@ -189,6 +198,9 @@ class QuadrotorDynamics:
         s, dt, z, v = self.state, self.cfg.step_s, self.z, self._views
         plan = self._current_plan(self._steps * dt)
         self._last_command = command
+        if plan.simple and self.compiled:
+            self._step_compiled(command, estimate, plan)
+            return
         if plan.simple:
             v_sp = command
         else:
@@ -218,6 +230,40 @@ class QuadrotorDynamics:
         s.position += dt * (s.velocity + 0.5 * dv)  # trapezoidal: exact for a constant acceleration
         s.velocity += dv
         s.body_rate[:] = v.omega
+        self._finish(plan)
+
+    def _kernel_constants(self) -> tuple[Any, ...]:
+        """The constant arguments of :func:`~cosim.dynamics.quadrotor_kernel.controlled_dv`, in order."""
+        g, m, af = self.gains, self.maps, self.airframe
+        ticks = m.ticks
+        rest = np.stack(m.rest)
+        rest_commands = np.zeros((ticks + 1, _Z.width, 4 * ticks))
+        for r in range(1, ticks + 1):
+            rest_commands[r, :, :4 * r] = m.rest_commands[r]
+        forms = af.gyro_forms
+        gyro_coef = np.array([forms[5, 0], forms[6, 1], forms[1, 2]])  # (1, 2), (2, 0), (0, 1) of omega outer omega
+        return (self.cfg.step_s, np.diag(g.velocity[:3]).copy(), np.diag(g.velocity[3:]).copy(), g.output_low,
+                g.output_high, g.thrust_base, gyro_coef, m.step, m.commands, m.first, m.tick, m.command, rest,
+                rest_commands, ticks, float(af.f_max), self._i_low, self._i_high, float(self._tilt_map[1, 0]),
+                float(self._axial_map[2]), self._drag_dv, float(self._gravity_dv[2]))
+
+    def _step_compiled(self, command: FloatArray, estimate: PositionEstimate, plan: _Plan) -> None:
+        """:meth:`step` while every drone flies, by the compiled kernel; same draws, same order."""
+        s, v, dv = self.state, self._views, self._dv
+        wind = self.disturbances.wind()
+        noise = self.disturbances.motor_noise()
+        quadrotor_kernel.controlled_dv(
+            s.attitude, command, estimate.velocity(), self.velocity_pid, self.z, self._yaw_sp_plus_pi, s.velocity,
+            wind, self._no_noise if noise is None else noise, v.R0, self._angles, dv, *self._kernel_args)
+        if s.n_agents > 1:
+            self._pairs(plan, dv)
+        quadrotor_kernel.integrate(s.attitude, v.phi, dv, s.position, s.velocity, s.acceleration, s.body_rate,
+                                   v.omega, self.cfg.step_s)
+        self._finish(plan)
+
+    def _finish(self, plan: _Plan) -> None:
+        """Ground contact and flips after the step; count it."""
+        s, v = self.state, self._views
         if s.position[:, 2].min() < 0.0:
             self._ground(plan)
         if v.cos_tilt.min() < self._cos_flip:

@@ -27,11 +27,12 @@ except ImportError:  # pragma: no cover - depends on the environment
 AVAILABLE = numba is not None
 
 
-def _jit(fn: Callable[..., Any]) -> Callable[..., Any]:
+def jit(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Compile ``fn`` with numba (cached on disk), or leave it as it is without numba."""
     return numba.njit(cache=True, nogil=True)(fn) if numba is not None else fn
 
 
-@_jit
+@jit
 def _quat_mul(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
     """Hamilton product ``a (x) b`` of (4,) quaternions into ``out`` (may not alias)."""
     out[0] = a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3]
@@ -40,7 +41,7 @@ def _quat_mul(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
     out[3] = a[0] * b[3] + a[3] * b[0] + a[1] * b[2] - a[2] * b[1]
 
 
-@_jit
+@jit
 def _quat_exp(t0: float, t1: float, t2: float, out: np.ndarray) -> None:
     """Unit quaternion of the rotation vector (t0, t1, t2), as :func:`cosim.estimation.imu.quat_exp`."""
     half = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2) * 0.5
@@ -50,8 +51,8 @@ def _quat_exp(t0: float, t1: float, t2: float, out: np.ndarray) -> None:
     out[1], out[2], out[3] = t0 * k, t1 * k, t2 * k
 
 
-@_jit
-def _rotation(q: np.ndarray, R: np.ndarray) -> None:
+@jit
+def rotation_into(q: np.ndarray, R: np.ndarray) -> None:
     """Rotation matrix (3, 3) of the unit quaternion ``q`` into ``R``."""
     w, x, y, z = q[0], q[1], q[2], q[3]
     R[0, 0] = w * w + x * x - y * y - z * z
@@ -65,14 +66,14 @@ def _rotation(q: np.ndarray, R: np.ndarray) -> None:
     R[2, 2] = w * w - x * x - y * y + z * z
 
 
-@_jit
+@jit
 def _skew(v0: float, v1: float, v2: float, S: np.ndarray) -> None:
     S[0, 0], S[0, 1], S[0, 2] = 0.0, -v2, v1
     S[1, 0], S[1, 1], S[1, 2] = v2, 0.0, -v0
     S[2, 0], S[2, 1], S[2, 2] = -v1, v0, 0.0
 
 
-@_jit
+@jit
 def predict(x: np.ndarray, P: np.ndarray, q: np.ndarray, R: np.ndarray, f: np.ndarray, omega: np.ndarray,
             flying: np.ndarray, dt: float, gravity: float, Q: np.ndarray) -> None:
     """:func:`cosim.estimation.ekf.predict` for the ``flying`` drones, in place on ``x, P, q, R``.
@@ -101,7 +102,7 @@ def predict(x: np.ndarray, P: np.ndarray, q: np.ndarray, R: np.ndarray, f: np.nd
             q0[:] = q[i]
         _quat_exp(omega[i, 0] * dt, omega[i, 1] * dt, omega[i, 2] * dt, e)
         _quat_mul(q0, e, q1)
-        _rotation(q1, R1)
+        rotation_into(q1, R1)
         a = np.empty(3)
         for r in range(3):
             a[r] = R1[r, 0] * f[i, 0] + R1[r, 1] * f[i, 1] + R1[r, 2] * f[i, 2]
@@ -156,7 +157,7 @@ def predict(x: np.ndarray, P: np.ndarray, q: np.ndarray, R: np.ndarray, f: np.nd
         _condition(Pi)
 
 
-@_jit
+@jit
 def _condition(P: np.ndarray) -> None:
     """Symmetrise, bound by 100 and floor the variances at 1e-6, in place (9, 9)."""
     for r in range(9):
@@ -167,7 +168,7 @@ def _condition(P: np.ndarray) -> None:
         P[r, r] = max(P[r, r], 1e-6)
 
 
-@_jit
+@jit
 def visible(position: np.ndarray, R: np.ndarray, flying: np.ndarray, present: np.ndarray,
             station_position: np.ndarray, station_rotation: np.ndarray, half_hfov: float, half_vfov: float,
             occluder_radius: float) -> np.ndarray:
@@ -208,7 +209,7 @@ def visible(position: np.ndarray, R: np.ndarray, flying: np.ndarray, present: np
     return out
 
 
-@_jit
+@jit
 def _sensor_local(p: np.ndarray, R: np.ndarray, s: np.ndarray, station_position: np.ndarray,
                   station_rotation: np.ndarray, out: np.ndarray) -> None:
     """Rotor-frame position (3,) of the body-frame sensor ``s`` of a drone at ``p`` with attitude ``R``."""
@@ -219,7 +220,7 @@ def _sensor_local(p: np.ndarray, R: np.ndarray, s: np.ndarray, station_position:
         out[k] = w0 * station_rotation[0, k] + w1 * station_rotation[1, k] + w2 * station_rotation[2, k]
 
 
-@_jit
+@jit
 def sweep_update(position: np.ndarray, R_true: np.ndarray, x: np.ndarray, P: np.ndarray, R_est: np.ndarray,
                  measured: np.ndarray, noise: np.ndarray, sensors: np.ndarray, true_position: np.ndarray,
                  true_rotation: np.ndarray, believed_position: np.ndarray, believed_rotation: np.ndarray,
@@ -291,7 +292,7 @@ def sweep_update(position: np.ndarray, R_true: np.ndarray, x: np.ndarray, P: np.
             _joint_update(x[i], P[i], y, H, W, work)
 
 
-@_jit
+@jit
 def _joint_update(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, W: np.ndarray,
                   work: np.ndarray) -> None:
     """:func:`cosim.estimation.ekf.joint_update` for one drone, in place on ``x`` (9,) and ``P`` (9, 9).
