@@ -65,13 +65,19 @@ def test_notebook_is_stored_thin_and_without_outputs(path: Path) -> None:
         assert cell.outputs == [] and cell.execution_count is None, "strip outputs before committing"
 
 
+@pytest.fixture(scope="module")
+def results_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One results directory for every notebook: runs of the same config and duration are made once."""
+    return tmp_path_factory.mktemp("results")
+
+
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
-def test_notebook_runs_and_writes_its_figures(path: Path, tmp_path: Path, kernel_path: Path,
+def test_notebook_runs_and_writes_its_figures(path: Path, tmp_path: Path, kernel_path: Path, results_dir: Path,
                                               monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("JUPYTER_PATH", str(kernel_path))
     nb = nbformat.read(path, as_version=4)
     figures = tmp_path / "figures"
-    inject(nb, {"results_dir": str(tmp_path / "results"), "figures_dir": str(figures), "duration_s": DURATION_S})
+    inject(nb, {"results_dir": str(results_dir), "figures_dir": str(figures), "duration_s": DURATION_S})
     NotebookClient(nb, timeout=CELL_TIMEOUT_S, kernel_name=KERNEL,
                    resources={"metadata": {"path": str(ANALYSIS)}}).execute()
     written = sorted(p.name for p in figures.glob("*.png"))
@@ -102,9 +108,11 @@ def test_ensure_result_reuses_a_result_only_for_the_same_resolved_config(tmp_pat
 
 
 def test_make_figures_runs_notebook_code_without_jupyter(tmp_path: Path) -> None:
+    """The cheapest notebook (pulse-coupled runs take milliseconds), in this process."""
     cwd = Path.cwd()
     figures = tmp_path / "figures"
-    make_figures().run_notebook(ANALYSIS / "mean_distance.ipynb", {
+    make_figures().run_notebook(ANALYSIS / "pulse_coupled.ipynb", {
         "results_dir": str(tmp_path / "results"), "figures_dir": str(figures), "duration_s": 2.0})
-    assert [p.name for p in figures.glob("*.png")] == ["mean_distance.png"]
+    assert sorted(p.name for p in figures.glob("*.png")) == [
+        "pulse_coupled_n9.png", "pulse_coupled_sqrt.png", "pulse_coupled_theory.png"]
     assert Path.cwd() == cwd
