@@ -30,7 +30,7 @@ def _sync_time(run: RunFn, k: str, seed: int, duration: float) -> tuple[np.ndarr
 
 def test_without_coupling_the_phases_neither_converge_nor_diverge(run: RunFn) -> None:
     """K = 0: R of the first five drones is the same at every sample before the join, and below 0.99."""
-    t, r = _order(run(PAPER / "sync_k_0.toml", duration=JOIN_S - 1.0))
+    _, r = _order(run(PAPER / "sync_k_0.toml", duration=JOIN_S - 1.0))
     np.testing.assert_allclose(r, r[0], atol=1e-9)
     assert r[0] < 0.99
 
