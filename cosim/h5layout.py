@@ -25,6 +25,7 @@ from cosim.radio.outcomes import FLAG_MEANINGS, N_OUTCOMES, Outcome
 
 GZIP: dict[str, Any] = {"compression": "gzip", "compression_opts": 4, "shuffle": True}
 COUNTED = tuple(o for o in Outcome if o is not Outcome.SENDER)
+_BELOW = int(Outcome.BELOW_SENSITIVITY)
 """Outcomes counted per frame as ``n_<name>``; the sender's own code is not."""
 MAX_PAYLOAD = 32767  # payload_bytes is stored as i2
 RESERVED_NAMES = frozenset({"time", "agent", "axis", "radio", "events", "provenance"})
@@ -162,10 +163,12 @@ class LinkSpec:
 class FrameLog:
     """Buffers and datasets of the ``radio`` group, one row per frame.
 
-    Outcome codes are counted per block, not per frame: one ``np.bincount``
-    over ``codes + 7 * row`` gives every frame's counts at once, and one over
-    ``codes + 7 * agent`` the per-agent totals. That keeps
-    :meth:`cosim.recorder.Recorder.frame` down to a few buffer assignments.
+    Outcome codes are counted per block, not per frame, and sparsely: in a
+    range-limited swarm almost every cell is BELOW_SENSITIVITY, so only the
+    other cells are located (one ``np.nonzero``) and counted per frame and per
+    agent with ``np.bincount``; BELOW_SENSITIVITY is what remains. That keeps
+    :meth:`cosim.recorder.Recorder.frame` down to a few buffer assignments and
+    the block cost proportional to the receptions in range.
     """
 
     def __init__(
@@ -189,8 +192,6 @@ class FrameLog:
         self.payload = np.empty(rows, dtype="i2")
         self.codes = np.empty((rows, n), dtype="i1")
         self.totals = np.zeros((n, N_OUTCOMES), dtype="i8")
-        self._row_off = (np.arange(rows) * N_OUTCOMES)[:, None]
-        self._col_off = np.arange(n) * N_OUTCOMES
         self.dsets = _frame_vars(g, self.frame, rows)
         self.matrix = _outcome_matrix(g, self.frame, agent, rows) if store_matrix else None
         self.totals_dset = g.create_dataset("agent_outcome_counts", data=self.totals)
@@ -221,10 +222,14 @@ class FrameLog:
             return
         codes = self.codes[:k]
         self._check_codes(codes, n0)
-        flat = (codes + self._row_off[:k]).ravel()
-        per_frame = np.bincount(flat, minlength=k * N_OUTCOMES).reshape(k, N_OUTCOMES)
-        flat = (codes + self._col_off).ravel()
-        self.totals += np.bincount(flat, minlength=self.totals.size).reshape(self.totals.shape)
+        cells = np.flatnonzero(codes.ravel() != _BELOW)  # 8x faster than a 2-d np.nonzero
+        frame_i, agent_i = np.divmod(cells, codes.shape[1])
+        code = codes.ravel()[cells].astype(np.int64)
+        per_frame = np.bincount(frame_i * N_OUTCOMES + code, minlength=k * N_OUTCOMES).reshape(k, N_OUTCOMES)
+        per_frame[:, _BELOW] = codes.shape[1] - per_frame.sum(axis=1)
+        totals = np.bincount(agent_i * N_OUTCOMES + code, minlength=self.totals.size).reshape(self.totals.shape)
+        totals[:, _BELOW] = k - totals.sum(axis=1)
+        self.totals += totals
         blocks: list[tuple[h5py.Dataset, NDArray[Any]]] = [
             (self.frame, np.arange(n0, n0 + k)),
             (self.dsets["tx_start"], self.start[:k]),
@@ -236,7 +241,7 @@ class FrameLog:
         if self.matrix is not None:
             blocks.append((self.matrix, codes))
         append(blocks, n0)
-        self.links.add(self.start[:k], self.sender[:k], codes)
+        self.links.add(self.start[:k], self.sender[:k], frame_i, agent_i, code)
         self.written, self.k = n0 + k, 0
 
     @staticmethod

@@ -14,9 +14,9 @@ The table is what the who-hears-whom graphs of a range-limited swarm need
 when the outcome matrix is too big to keep (N = 1000 at 10 Hz: 6e8 cells per
 minute, but ~1e4 links per window). Its size is bounded: once ``max_rows``
 would be exceeded (a large swarm in one collision domain hears on every
-pair), no further windows are written and the group attribute ``link_table``
-says ``truncated``. Swarms of more than :data:`MAX_DENSE_AGENTS` agents get no
-table (``omitted``): windows are accumulated as dense (n, n) counts.
+pair), no further windows are counted or written and the group attribute
+``link_table`` says ``truncated``. Swarms of more than :data:`MAX_DENSE_AGENTS`
+agents get no table (``omitted``): a window is counted into dense (n, n) arrays when it closes.
 """
 
 from __future__ import annotations
@@ -28,11 +28,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cosim.h5layout import append, var_maker
-from cosim.radio.outcomes import HEARD
+from cosim.radio.outcomes import HEARD, N_OUTCOMES, Outcome
 
 MAX_DENSE_AGENTS = 4096
-_HEARD_LUT = np.zeros(256, dtype=bool)  # indexed by the code as uint8
+_HEARD_LUT = np.zeros(N_OUTCOMES, dtype=bool)
 _HEARD_LUT[[int(o) for o in HEARD]] = True
+_SENDER = int(Outcome.SENDER)
 
 
 class LinkLog:
@@ -54,7 +55,7 @@ class LinkLog:
         self.enabled = n_agents <= MAX_DENSE_AGENTS
         g.attrs["link_table"] = "complete" if self.enabled else "omitted"
         g.attrs["link_window_s"] = window_s
-        self._open: dict[int, tuple[NDArray[np.int64], NDArray[np.int64]]] = {}  # window -> (heard, delivered)
+        self._open: dict[int, _Window] = {}
         self.written = 0
         if self.enabled:
             scale = g.create_dataset("link", shape=(0,), maxshape=(None,), dtype="i8", chunks=(4096,))
@@ -68,32 +69,38 @@ class LinkLog:
                 var("link_delivered", "i4", "1", "frames delivered"),
             ]
 
-    def add(self, tx_start: NDArray[np.float64], sender: NDArray[np.int32], codes: NDArray[np.int8]) -> None:
-        """Count one block of frames (rows of ``codes``, shape (k, n)) and write the windows it closed."""
-        if not self.enabled or not len(sender):
+    def add(
+        self, tx_start: NDArray[np.float64], sender: NDArray[np.int32],
+        frame_i: NDArray[np.intp], agent_i: NDArray[np.intp], code: NDArray[np.int64],
+    ) -> None:
+        """Count one block of frames, given as its cells other than BELOW_SENSITIVITY, and write closed windows.
+
+        Parameters
+        ----------
+        tx_start, sender : shape (k,), of the block's frames.
+        frame_i, agent_i, code : shape (cells,): frame (row in the block), agent and outcome code of
+            every cell whose code is not BELOW_SENSITIVITY (the sender's own SENDER cell included).
+        """
+        if not self.enabled or self._max_rows < 0 or not len(sender):
             return
         n = self._n
         window = np.floor(tx_start / self._window_s).astype(np.int64)
-        heard = _HEARD_LUT[codes.view(np.uint8)]
-        flat = sender.astype(np.int64)[:, None] * n + np.arange(n)
-        delivered = codes == 0
-        for w in np.unique(window).tolist():
-            rows = window == w
-            h = np.bincount(flat[rows][heard[rows]], minlength=n * n)
-            h += np.bincount(sender[rows].astype(np.int64) * (n + 1), minlength=n * n)  # frames sent
-            d = np.bincount(flat[rows][delivered[rows]], minlength=n * n)
-            if w in self._open:
-                self._open[w][0][:] += h
-                self._open[w][1][:] += d
-            else:
-                self._open[w] = (h, d)
+        heard = _HEARD_LUT[code]
+        own = code == _SENDER  # the sender's own cell: one frame sent
+        keep = heard | own
+        frame_i, agent_i, code = frame_i[keep], agent_i[keep], code[keep]
+        key = sender[frame_i].astype(np.int64) * n + agent_i
+        cell_window = window[frame_i]
+        for w in np.unique(cell_window).tolist():
+            at = cell_window == w
+            self._open.setdefault(w, _Window(n)).add(key[at], key[at & (code == 0)])
         # frames end in order and last at most milliseconds: a window two behind the oldest is complete
         self.close(before=int(window.min()) - 1)
 
     def close(self, before: float = math.inf) -> None:
         """Write the windows with index below ``before`` (all by default)."""
         for w in sorted(k for k in self._open if k < before):
-            heard, delivered = self._open.pop(w)
+            heard, delivered = self._open.pop(w).counts()
             idx = np.flatnonzero(heard)
             if self._max_rows < 0 or self.written + idx.size > self._max_rows:
                 if self._max_rows >= 0:
@@ -106,3 +113,31 @@ class LinkLog:
             append([(self._g["link"], np.arange(n0, n0 + idx.size)), *zip(self._dsets, block)], n0)
             self.written = n0 + idx.size
 
+
+
+class _Window:
+    """Counts of one open window: key lists (sender * n + receiver) while sparse, dense (n * n) once many."""
+
+    def __init__(self, n: int) -> None:
+        self._size = n * n
+        self._keys: list[tuple[NDArray[np.int64], NDArray[np.int64]]] = []
+        self._pending = 0
+        self._dense: tuple[NDArray[np.int64], NDArray[np.int64]] | None = None
+
+    def add(self, heard: NDArray[np.int64], delivered: NDArray[np.int64]) -> None:
+        """Count the heard and the delivered cells given by their keys."""
+        self._keys.append((heard, delivered))
+        self._pending += heard.size
+        if self._pending > self._size // 4:  # a collision domain hears on every pair: fold into dense counts
+            self._dense = self.counts()
+            self._keys, self._pending = [], 0
+
+    def counts(self) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """Dense heard and delivered counts, shape (n * n,)."""
+        heard = np.bincount(np.concatenate([h for h, _ in self._keys] or [np.zeros(0, np.int64)]), minlength=self._size)
+        delivered = np.bincount(np.concatenate([d for _, d in self._keys] or [np.zeros(0, np.int64)]),
+                                minlength=self._size)
+        if self._dense is not None:
+            heard += self._dense[0]
+            delivered += self._dense[1]
+        return heard, delivered
