@@ -115,9 +115,16 @@ class Imu:
         self.gyro_bias = rng.normal(0.0, cfg.gyro_bias_std_rad_s, (n_agents, 3))
         root = np.sqrt(dt_s)
         # standard deviations of (white accel, white gyro, accel bias step, gyro bias step), per axis
-        self._std = np.array([cfg.accel_noise_m_s2_per_sqrt_hz / root, cfg.gyro_noise_rad_s_per_sqrt_hz / root,
-                              cfg.accel_bias_walk_m_s2_per_sqrt_s * root,
-                              cfg.gyro_bias_walk_rad_s_per_sqrt_s * root])[:, None, None]
+        self.std = np.array([cfg.accel_noise_m_s2_per_sqrt_hz / root, cfg.gyro_noise_rad_s_per_sqrt_hz / root,
+                             cfg.accel_bias_walk_m_s2_per_sqrt_s * root, cfg.gyro_bias_walk_rad_s_per_sqrt_s * root])
+        self._n = n_agents
+
+    def normals(self) -> FloatArray:
+        """The standard normals of one sample, (4, n, 3): white accel, white gyro, accel and gyro bias steps.
+
+        One draw of fixed size per call, so the stream does not depend on who flies; ``std`` (4,) scales them.
+        """
+        return self.rng.standard_normal((4, self._n, 3))
 
     def sample(self, R: FloatArray, acceleration: FloatArray, body_rate: FloatArray,
                gravity_m_s2: float) -> tuple[FloatArray, FloatArray]:
@@ -134,8 +141,7 @@ class Imu:
         -------
         Specific force (n, 3), m/s^2, and body rate (n, 3), rad/s, both body frame.
         """
-        # one draw of fixed size per call, so the stream does not depend on who flies
-        noise = self.rng.standard_normal((4, R.shape[0], 3)) * self._std
+        noise = self.normals() * self.std[:, None, None]
         self.accel_bias += noise[2]
         self.gyro_bias += noise[3]
         return specific_force(R, acceleration, gravity_m_s2) + self.accel_bias + noise[0], \

@@ -169,6 +169,48 @@ def _condition(P: np.ndarray) -> None:
 
 
 @jit
+def imu_sample(q: np.ndarray, acceleration: np.ndarray, body_rate: np.ndarray, normals: np.ndarray,
+               std: np.ndarray, accel_bias: np.ndarray, gyro_bias: np.ndarray, gravity: float, R: np.ndarray,
+               f: np.ndarray, omega: np.ndarray) -> None:
+    """:meth:`cosim.estimation.imu.Imu.sample` from its standard normals (4, n, 3), with the true ``R`` (n, 3, 3).
+
+    Fills ``R``, ``f`` and ``omega`` and advances the biases, in place.
+    """
+    for i in range(q.shape[0]):
+        Ri = R[i]
+        rotation_into(q[i], Ri)
+        a0, a1, a2 = acceleration[i, 0], acceleration[i, 1], acceleration[i, 2] + gravity
+        for k in range(3):
+            accel_bias[i, k] += normals[2, i, k] * std[2]
+            gyro_bias[i, k] += normals[3, i, k] * std[3]
+            f[i, k] = (a0 * Ri[0, k] + a1 * Ri[1, k] + a2 * Ri[2, k]) + accel_bias[i, k] + normals[0, i, k] * std[0]
+            omega[i, k] = body_rate[i, k] + gyro_bias[i, k] + normals[1, i, k] * std[1]
+
+
+@jit
+def throttle(sampled: np.ndarray, uniform: np.ndarray, now_s: float, max_rate_hz: float, interval_s: float,
+             count: np.ndarray, evaluated_s: np.ndarray, next_evaluation_s: np.ndarray,
+             discard: np.ndarray) -> bool:
+    """``lighthouse_throttle.c`` as ``LighthouseEstimator._throttle``: drops from ``sampled`` in place.
+
+    ``uniform`` (n,) are the stream's draws for this call; returns whether any sample is kept.
+    """
+    kept = False
+    for i in range(sampled.shape[0]):
+        if not sampled[i]:
+            continue
+        count[i] += 1.0
+        if now_s > next_evaluation_s[i]:
+            discard[i] = max(0.0, 1.0 - max_rate_hz * (now_s - evaluated_s[i]) / count[i])
+            evaluated_s[i] = now_s
+            count[i] = 0.0
+            next_evaluation_s[i] = now_s + interval_s
+        sampled[i] = uniform[i] >= discard[i]
+        kept = kept or sampled[i]
+    return kept
+
+
+@jit
 def visible(position: np.ndarray, R: np.ndarray, flying: np.ndarray, present: np.ndarray,
             station_position: np.ndarray, station_rotation: np.ndarray, half_hfov: float, half_vfov: float,
             occluder_radius: float) -> np.ndarray:

@@ -97,6 +97,7 @@ class LighthouseEstimator:
         self._present = np.zeros(n, dtype=bool)
         self._all_flying = False
         self._status_seen = -1
+        self._R_true, self._f, self._omega = np.empty((n, 3, 3)), np.empty((n, 3)), np.empty((n, 3))
 
     # -- the Estimator protocol ------------------------------------------------------------
 
@@ -180,10 +181,16 @@ class LighthouseEstimator:
         if self._status_seen != self.state.status_version:
             self._sync_status()
         s, p = self.state, self.params
-        R_true = rotation(s.attitude)
         # every drone at once, flying or not: fixed-size random draws and no index bookkeeping;
         # the results of drones that do not fly are dropped
-        f, omega = self.imu.sample(R_true, s.acceleration, s.body_rate, p.gravity_m_s2)
+        if self.compiled:
+            R_true, f, omega = self._R_true, self._f, self._omega
+            imu = self.imu
+            kernels.imu_sample(s.attitude, s.acceleration, s.body_rate, imu.normals(), imu.std, imu.accel_bias,
+                               imu.gyro_bias, p.gravity_m_s2, R_true, f, omega)
+        else:
+            R_true = rotation(s.attitude)
+            f, omega = self.imu.sample(R_true, s.acceleration, s.body_rate, p.gravity_m_s2)
         for b, station in enumerate(self.stations):
             while self._next_sweep_s[b] <= t:
                 if self._flying.any():
@@ -250,10 +257,11 @@ class LighthouseEstimator:
         """:meth:`_measure` by the compiled kernels: the same draws in the same order."""
         sweep, p, n = self.cfg.sweep, self.params, self.state.n_agents
         occluder = sweep.occluder_radius_m if n > 1 else 0.0
-        visible = kernels.visible(position, R_true, self._flying, self._present, station.position, station.rotation,
-                                  0.5 * sweep.horizontal_fov_rad, 0.5 * sweep.vertical_fov_rad, occluder)
-        measured = self._throttle(visible, t_sweep)
-        if not measured.any():
+        measured = kernels.visible(position, R_true, self._flying, self._present, station.position, station.rotation,
+                                   0.5 * sweep.horizontal_fov_rad, 0.5 * sweep.vertical_fov_rad, occluder)
+        if not kernels.throttle(measured, self._throttle_rng.random(n), t_sweep, sweep.max_rate_hz,
+                                THROTTLE_EVALUATION_S, self._count, self._evaluated_s, self._next_evaluation_s,
+                                self._discard):
             return
         noise = self._noise.normal(0.0, sweep.std_rad, (n, 2 * len(self.sensors)))
         kernels.sweep_update(position, R_true, self.x, self.P, self.R, measured, noise, self.sensors,
