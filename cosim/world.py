@@ -151,11 +151,12 @@ class World:
             "medium": cfg.radio.medium.value, "dynamics": cfg.dynamics.model.value,
             "estimator": cfg.estimator.model.value,
             "tx_period_s": self.initial.tx_period_s, "natural_frequency_hz": self.initial.frequency_hz,
+            "clock_drift_ppm": self.initial.clock_drift_ppm,
         }
         if cfg.takeoff.landing_s > 0:  # replay flies up to here and lands the drones itself
             attrs["landing_start_s"] = cfg.duration_s - min(cfg.takeoff.landing_s, cfg.duration_s)
-        for part in (self.dynamics, self.estimator):
-            if hasattr(part, "attrs"):  # the parameter sets of the flight model and the filter
+        for part in (self.dynamics, self.estimator, self.medium):
+            if hasattr(part, "attrs"):  # parameter sets of the flight model and filter; radio channels
                 attrs.update(part.attrs())
         return attrs
 

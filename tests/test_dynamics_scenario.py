@@ -136,3 +136,13 @@ def test_a_nan_in_the_state_stops_the_run_naming_drone_quantity_and_time() -> No
     world.state.position[3, 0] = np.nan
     with pytest.raises(NumericalError, match=r"t = 1 s: position of agent cf4 is not finite \(\[nan, "):
         world.sample(world.env.now)
+
+
+def test_world_attrs_record_each_drones_clock_drift() -> None:
+    from cosim.world import World
+
+    cfg = load_config(CONFIGS / "smoke.toml", ["oscillator.clock_drift_ppm=20.0"]).config
+    world = World(cfg, 2)
+    drift = np.asarray(world.attrs()["clock_drift_ppm"])
+    assert drift.shape == (len(world.ids),) and np.array_equal(drift, world.initial.clock_drift_ppm)
+    assert np.all(drift != 0.0) and np.unique(drift).size == drift.size
