@@ -131,19 +131,19 @@ def _capture_environments() -> list[Any]:
     return envs
 
 
-def pipeline_case(config: str) -> Record:
-    """``cosim run CONFIG --quiet`` in process: load_config + runner.run into a temporary directory."""
+def pipeline_case(config: str, sets: list[str], label: str | None) -> Record:
+    """``cosim run CONFIG --set ... --quiet`` in process: load_config + runner.run into a temporary directory."""
     from cosim import runner
     from cosim.config.loader import load_config
 
     envs = _capture_environments()
-    loaded = load_config(config)
+    loaded = load_config(config, sets)
     n = len(loaded.config.agent_ids())
     with tempfile.TemporaryDirectory(prefix="cosim-bench-") as out_dir:
         report, times = timed(lambda: runner.run(loaded, Path(out_dir), progress=False))
         size = Path(report.output).stat().st_size
     return {
-        "scenario": f"{loaded.config.name} pipeline", "N": n, "fidelity": loaded.config.radio.medium.value,
+        "scenario": label or f"{loaded.config.name} pipeline", "N": n, "fidelity": _fidelity(loaded.config),
         "engine": "cosim", "sim_s": loaded.config.duration_s, **times,
         "kernel_events": sum(next(env._eid) for env in envs), "events_counted": "scheduled",
         "frames": report.n_frames, "receptions_offered": report.n_frames * (n - 1),
@@ -151,13 +151,19 @@ def pipeline_case(config: str) -> Record:
     }
 
 
-def world_case(config: str) -> Record:
+def _fidelity(cfg: Any) -> str:
+    """The radio medium, with "+ quadrotor + EKF" for the full-fidelity flight model."""
+    full = cfg.dynamics.model.value == "quadrotor" and cfg.estimator.model.value == "lighthouse_ekf"
+    return cfg.radio.medium.value + (" + quadrotor + EKF" if full else "")
+
+
+def world_case(config: str, sets: list[str], label: str | None) -> Record:
     """World(cfg, seed) built and run without recorder, sampler or HDF5 (same timed span as the pipeline)."""
     from cosim.config.loader import load_config
     from cosim.world import World
 
     envs = _capture_environments()
-    cfg = load_config(config).config
+    cfg = load_config(config, sets).config
     entropy = cfg.seed if cfg.seed is not None else 0
 
     def build_and_run() -> tuple[Any, float]:
@@ -170,8 +176,8 @@ def world_case(config: str) -> Record:
     (world, setup), times = timed(build_and_run)
     n = len(world.ids)
     return {
-        "scenario": f"{cfg.name} world only", "N": n, "fidelity": cfg.radio.medium.value, "engine": "cosim",
-        "sim_s": cfg.duration_s, **times, "setup_wall_s": setup,
+        "scenario": label or f"{cfg.name} world only", "N": n, "fidelity": _fidelity(cfg), "engine": "cosim",
+        "sim_s": cfg.duration_s, **times, "setup_wall_s": setup, "culled": bool(getattr(world.medium, "culled", False)),
         "kernel_events": sum(next(env._eid) for env in envs), "events_counted": "scheduled",
         "frames": world.n_frames, "receptions_offered": world.n_frames * (n - 1), "peak_rss_mib": peak_rss_mib(),
     }
@@ -188,16 +194,19 @@ def main() -> None:
     b.add_argument("--sim-s", type=float, required=True)
     b.add_argument("--seed", type=int, required=True)
     for name in ("pipeline", "world"):
-        sub.add_parser(name).add_argument("--config", required=True)
+        p = sub.add_parser(name)
+        p.add_argument("--config", required=True)
+        p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override")
+        p.add_argument("--label", help="scenario name of the record")
     a = ap.parse_args()
     if a.case == "import":
         record = import_case()
     elif a.case == "broadcast":
         record = broadcast_case(a.n, a.fidelity, a.sim_s, a.seed)
     elif a.case == "pipeline":
-        record = pipeline_case(a.config)
+        record = pipeline_case(a.config, a.set, a.label)
     else:
-        record = world_case(a.config)
+        record = world_case(a.config, a.set, a.label)
     print(json.dumps(record))
 
 

@@ -3,7 +3,9 @@
 Usage: .venv/bin/python benchmarks/run.py [--quick] [--out benchmarks/out/results.json] [--ns3 FILE.jsonl]
 
 ``--quick`` skips the per-receiver reference medium at N = 200 (minutes of
-CPU); the record says so and nothing is extrapolated. ``--ns3`` merges the
+CPU) and runs the swarm and full-fidelity cases at fewer N for 10 s; the
+records say so and nothing is extrapolated. The scaling plot (cost per sim-s
+against N, log-log, per series, fitted exponents) goes next to the JSON. ``--ns3`` merges the
 JSON lines of ``../shared/peers/ns3_broadcast_bench.py`` (see
 ``ns3_side_by_side.sh``) into the table and compares CPU seconds.
 See benchmarks/README.md for what each case measures.
@@ -24,11 +26,20 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+from scaling import exponent_lines, plot
+
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 CASES = HERE / "cases.py"
 CONFIG = "configs/n5_quincunx.toml"
+FULL_CONFIG = "configs/n5_quincunx_quadrotor.toml"
+SWARM_CONFIG = "configs/range_limited_n100.toml"
 NODES = (5, 50, 200)
+SWARM_NODES, SWARM_NODES_QUICK = (5, 20, 50, 100, 300, 1000), (5, 20, 100)
+FULL_NODES, FULL_NODES_QUICK = (16, 100), (16,)
+SWARM_SIM_S, QUICK_SIM_S = 60.0, 10.0
+DENSITY_PER_M2 = 1e-4  # range-limited swarms: ~10 drones within the 177 m range, at every N
+ONE_DOMAIN_BOX_M = 30.0  # every pair in range
 FIDELITIES = ("physical", "reference", "ideal")
 OUTCOME_KEYS = ("frames", "outcome_counts", "outcome_digest")  # must agree between fast and reference
 SHORT_REPEATS = 5  # the sub-second cases (import, n5_quincunx) run this often; the median is reported
@@ -56,6 +67,33 @@ def plan(quick: bool, sim_s: float, seed: int) -> list[Case]:
             cases.append(Case({"scenario": "broadcast", "N": n, "fidelity": fidelity, "engine": "cosim"}, argv, skip))
     cases.append(Case({"scenario": "n5_quincunx pipeline"}, ("pipeline", "--config", CONFIG), repeat=SHORT_REPEATS))
     cases.append(Case({"scenario": "n5_quincunx world only"}, ("world", "--config", CONFIG), repeat=SHORT_REPEATS))
+    return cases + full_fidelity_cases(quick) + swarm_cases(quick)
+
+
+def full_fidelity_cases(quick: bool) -> list[Case]:
+    """Quadrotor + Lighthouse EKF + radio: the n5 config (pipeline and world), then grids of 16 and 100 (world)."""
+    ekf = ("--set", "estimator.model=lighthouse_ekf")
+    cases = [Case({"scenario": f"full fidelity {part}"}, (part, "--config", FULL_CONFIG, *ekf, "--label",
+                                                          f"full fidelity {part}")) for part in ("pipeline", "world")]
+    duration = QUICK_SIM_S if quick else 60.0
+    for n in FULL_NODES_QUICK if quick else FULL_NODES:
+        sets = ("formation.kind=grid", f"formation.count={n}", f"duration_s={duration}", "takeoff.landing_s=0")
+        argv = ("world", "--config", FULL_CONFIG, *ekf, "--label", "full fidelity world",
+                *(x for s in sets for x in ("--set", s)))
+        cases.append(Case({"scenario": "full fidelity world", "N": n}, argv))
+    return cases
+
+
+def swarm_cases(quick: bool) -> list[Case]:
+    """Kinematic + radio, 10 Hz each, whole pipeline: one collision domain and range-limited at fixed density."""
+    cases = []
+    duration = QUICK_SIM_S if quick else SWARM_SIM_S
+    for n in SWARM_NODES_QUICK if quick else SWARM_NODES:
+        for label, box in (("kinematic+radio one domain", ONE_DOMAIN_BOX_M),
+                           ("kinematic+radio range-limited", (n / DENSITY_PER_M2) ** 0.5)):
+            sets = (f"formation.count={n}", f"formation.box_m=[{box:.1f},{box:.1f}]", f"duration_s={duration}")
+            argv = ("pipeline", "--config", SWARM_CONFIG, "--label", label, *(x for s in sets for x in ("--set", s)))
+            cases.append(Case({"scenario": label, "N": n}, argv))
     return cases
 
 
@@ -178,6 +216,8 @@ def summary(records: list[Record]) -> list[str]:
     if imp is not None:
         out.append(f"Cold `import cosim.runner` (excluded above): {imp['wall_s']:.3f} s wall, {imp['cpu_s']:.3f} s CPU.")
     out += ratio_lines(records)
+    out += swarm_lines(records)
+    out += exponent_lines(records)
     pipe, world = find(records, "n5_quincunx pipeline"), find(records, "n5_quincunx world only")
     if pipe is not None and world is not None:
         out.append(
@@ -186,6 +226,21 @@ def summary(records: list[Record]) -> list[str]:
             f"sim-s/wall-s ({world['sim_s_per_cpu_s']:.1f} sim-s/CPU-s); recorder + HDF5 + provenance = "
             f"{1 - world['cpu_s'] / pipe['cpu_s']:.0%} of the pipeline's CPU."
         )
+    return out
+
+
+def swarm_lines(records: list[Record]) -> list[str]:
+    """The issue-8 targets at the largest swarm measured: real-time factor, peak RSS, result size."""
+    out = []
+    for label, target in (("kinematic+radio one domain", 1.0), ("kinematic+radio range-limited", 5.0)):
+        rs = [r for r in records if r["scenario"] == label and "skipped" not in r]
+        if not rs:
+            continue
+        r = max(rs, key=lambda x: x["N"])
+        rate = r["sim_s_per_cpu_s"]
+        out.append(f"{label}, N = {r['N']}, {r['sim_s']:g} s: {rate:.2f}x real time per CPU-s "
+                   f"({r['sim_s_per_wall_s']:.2f}x wall; target >= {target:g}x: {'met' if rate >= target else 'NOT met'}), "
+                   f"peak RSS {r['peak_rss_mib']:.0f} MiB, result {r['output_bytes'] / 2**20:.1f} MiB.")
     return out
 
 
@@ -269,7 +324,8 @@ def main(argv: list[str] | None = None) -> int:
           f"load {info['loadavg_start']} -> {info['loadavg_end']}\n")
     print(table(table_order(records)) + "\n")
     print("\n".join(f"* {line}" for line in summary(records)))
-    print(f"\nJSON: {a.out}")
+    png = plot(records, a.out.with_name("scaling.png"))
+    print(f"\nJSON: {a.out}" + (f"; scaling plot: {png}" if png else ""))
     for p in problems:
         print(f"FAST AND REFERENCE DISAGREE: {p}", file=sys.stderr)
     return 1 if problems else 0

@@ -211,6 +211,8 @@ class PhysicalMedium(MediumBase):
         self._end_cb = self._end  # bound once, appended to every end event
         self._n_ended = self._n_overlaps = self._n_row_updates = 0
         self._cull = self._make_culling(radio, audible_range_m(radio))
+        # per sender, with culling: (candidates, audible mask bytes, rows) of its last computed row
+        self._culled: list[tuple[NDArray[np.intp], bytes, Row] | None] = [None] * self._n
 
     def _make_culling(self, radio: RadioConfig, range_m: float) -> Neighbours | None:
         """The k-d tree of candidate receivers, if ``radio.culling`` asks for one here."""
@@ -263,14 +265,20 @@ class PhysicalMedium(MediumBase):
             collides = hears.view(np.int8)  # True is 1 == COLLIDED: what this sender's frames do to others
         else:  # the same test on the candidates only
             cand = self._cull.candidates(sender)
-            near = self._minus2x[cand] @ state.position[sender] + sq[cand] <= self._range2 - sq[sender]
+            near = (self._minus2x[cand] @ state.position[sender] + sq[cand] <= self._range2 - sq[sender]).tobytes()
+            last = self._culled[sender]
+            if last is not None and last[0] is cand and last[1] == near:  # nobody crossed the range: same rows
+                self._rows[sender] = last[2]
+                return last[2]
             collides = np.zeros(self._n, dtype=np.int8)
-            collides[cand[near]] = 1
+            collides[cand[np.frombuffer(near, dtype=bool)]] = 1
         base = _BASE_BY_AUDIBLE.take(collides)
         base[sender] = _SENDER
         # Both rows are shared by every frame of this sender until the next move; they
         # never leave the medium (listeners get new arrays), so nothing mutates them.
         row = self._rows[sender] = base, collides, None
+        if self._cull is not None:
+            self._culled[sender] = cand, near, row
         self._n_row_updates += 1
         return row
 
