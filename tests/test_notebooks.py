@@ -27,6 +27,7 @@ NOTEBOOKS = sorted(ANALYSIS.glob("*.ipynb"))
 DURATION_S = 4.0  # long enough for take-off, sync and the first swarming steps
 KERNEL = "cosim-test"
 CELL_TIMEOUT_S = 120
+PCO_N9 = CONFIGS / "paper" / "pco_n9.toml"  # the cheapest shipped config: its runs take milliseconds
 
 
 @pytest.fixture(scope="module")
@@ -96,14 +97,14 @@ def make_figures() -> ModuleType:
 
 def test_ensure_result_reuses_a_result_only_for_the_same_resolved_config(tmp_path: Path) -> None:
     ensure_result = make_figures().ensure_result
-    path = ensure_result(CONFIGS / "smoke.toml", tmp_path, duration_s=1.0)
+    path = ensure_result(PCO_N9, tmp_path, duration_s=1.0)
     assert read_attrs(path)["duration_s"] == 1.0
     made = path.stat().st_mtime_ns
-    assert ensure_result(CONFIGS / "smoke.toml", tmp_path, duration_s=1.0) == path
+    assert ensure_result(PCO_N9, tmp_path, duration_s=1.0) == path
     assert path.stat().st_mtime_ns == made  # reused, not run again
-    ensure_result(CONFIGS / "smoke.toml", tmp_path, duration_s=1.5)
+    ensure_result(PCO_N9, tmp_path, duration_s=1.5)
     assert read_attrs(path)["duration_s"] == 1.5
-    renamed = ensure_result(CONFIGS / "smoke.toml", tmp_path, duration_s=1.0, sets=["name=other"])
+    renamed = ensure_result(PCO_N9, tmp_path, duration_s=1.0, sets=["name=other"])
     assert renamed == tmp_path / "other.h5" and renamed.is_file()
 
 
