@@ -11,7 +11,7 @@ from scipy.integrate import solve_ivp
 
 from cosim.config import load_config
 from cosim.config.flight import DisturbanceConfig, QuadrotorConfig
-from cosim.config.models import DynamicsConfig, DynamicsKind
+from cosim.config.models import DynamicsConfig, DynamicsKind, FailMode
 from cosim.dynamics import quadrotor_kernel
 from cosim.dynamics.controller import Gains, velocity_loop
 from cosim.dynamics.quadrotor import QuadrotorDynamics
@@ -81,6 +81,36 @@ def test_compiled_step_equals_the_numpy_path() -> None:
     np.testing.assert_allclose(z1, z0, rtol=0, atol=1e-9 * np.abs(z0).max())
     np.testing.assert_allclose(v1, v0, rtol=0, atol=1e-9)
     assert c1 == c0 and np.abs(p0[-1] - p0[0]).max() > 0.3
+
+
+@pytest.mark.skipif(not quadrotor_kernel.AVAILABLE, reason="numba is not installed")
+def test_compiled_step_follows_every_role() -> None:
+    """Watchdog (hold, level, cut, fall, ground impact), landing, an absent drone: both paths agree."""
+    runs = []
+    for compiled in (False, True):
+        dyn, state, crashes = _swarm([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [2.0, 0.0, 1.0], [3.0, 0.0, 1.0]],
+                                     compiled=compiled)
+        est = TruthEstimator(state)
+        path = []
+        for k in range(500):
+            if k == 50:
+                state.set_status(0, Status.FAILED)
+                dyn.fail(0, FailMode.FALL)
+                state.set_status(1, Status.FAILED)
+                dyn.fail(1, FailMode.LAND)
+            if k == 80:
+                state.set_status(2, Status.ABSENT)
+            dyn.step(np.tile([0.6, -0.3, 0.1], (4, 1)), est)
+            path.append(state.position.copy())
+        runs.append((np.array(path), state.attitude.copy(), dyn.z.copy(), crashes))
+    (p0, q0, z0, c0), (p1, q1, z1, c1) = runs
+    np.testing.assert_allclose(p1, p0, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(q1, q0, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(z1, z0, rtol=0, atol=1e-9 * np.abs(z0).max())
+    assert c1 == c0 == [(0, "ground_impact")]
+    step = np.diff(p0[80:, 2], axis=0)  # the absent drone coasts, unforced (the world places it)
+    np.testing.assert_allclose(step, np.broadcast_to(step[0], step.shape), rtol=0, atol=1e-12)
+    assert p0[-1, 1, 2] == 0.0 and p0[-1, 3, 0] > 4.0  # landed; flew on
 
 
 def test_free_fall_matches_g_t_squared() -> None:

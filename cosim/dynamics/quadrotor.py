@@ -65,6 +65,7 @@ class _Plan:
     frozen: BoolArray
     live: BoolArray  # may crash: neither absent nor crashed
     f_high: FloatArray | float
+    f_high_each: FloatArray  # (n,) the same limits, one per drone (for the compiled step)
     pair_mask: FloatArray  # (n, n): 0 for pairs of live drones, inf otherwise
     until: float  # the plan holds until this time (next watchdog transition)
 
@@ -94,8 +95,8 @@ class QuadrotorDynamics:
     entropy : root seed of the disturbance streams.
     on_crash : ``on_crash(agent, cause)`` once per crash, cause ``ground_impact``, ``flip``
         or ``collision``; the drone's motors stop from then on.
-    compiled : step with the compiled kernel (:mod:`cosim.dynamics.quadrotor_kernel`) while
-        every drone flies; default: when numba is installed. False runs the NumPy path only.
+    compiled : step with the compiled kernel (:mod:`cosim.dynamics.quadrotor_kernel`);
+        default: when numba is installed. False runs the NumPy path (the reference).
 
     Raises
     ------
@@ -198,7 +199,7 @@ class QuadrotorDynamics:
         s, dt, z, v = self.state, self.cfg.step_s, self.z, self._views
         plan = self._current_plan(self._steps * dt)
         self._last_command = command
-        if plan.simple and self.compiled:
+        if self.compiled:
             self._step_compiled(command, estimate, plan)
             return
         if plan.simple:
@@ -244,21 +245,33 @@ class QuadrotorDynamics:
         gyro_coef = np.array([forms[5, 0], forms[6, 1], forms[1, 2]])  # (1, 2), (2, 0), (0, 1) of omega outer omega
         return (self.cfg.step_s, np.diag(g.velocity[:3]).copy(), np.diag(g.velocity[3:]).copy(), g.output_low,
                 g.output_high, g.thrust_base, gyro_coef, m.step, m.commands, m.first, m.tick, m.command, rest,
-                rest_commands, ticks, float(af.f_max), self._i_low, self._i_high, float(self._tilt_map[1, 0]),
+                rest_commands, ticks, self._i_low, self._i_high, float(self._tilt_map[1, 0]),
                 float(self._axial_map[2]), self._drag_dv, float(self._gravity_dv[2]))
 
     def _step_compiled(self, command: FloatArray, estimate: PositionEstimate, plan: _Plan) -> None:
-        """:meth:`step` while every drone flies, by the compiled kernel; same draws, same order."""
-        s, v, dv = self.state, self._views, self._dv
+        """:meth:`step` by the compiled kernel: same draws, same order, same roles."""
+        s, v, dv, z = self.state, self._views, self._dv, self.z
+        v_sp = command if plan.simple else self._setpoints(command, plan)
+        frozen = None if plan.simple or not plan.frozen.any() else plan.frozen
+        if frozen is not None:
+            z0, q0 = z[frozen], s.attitude[frozen]
         wind = self.disturbances.wind()
         noise = self.disturbances.motor_noise()
         quadrotor_kernel.controlled_dv(
-            s.attitude, command, estimate.velocity(), self.velocity_pid, self.z, self._yaw_sp_plus_pi, s.velocity,
-            wind, self._no_noise if noise is None else noise, v.R0, self._angles, dv, *self._kernel_args)
+            s.attitude, v_sp, estimate.velocity(), self.velocity_pid, z, self._yaw_sp_plus_pi, s.velocity,
+            wind, self._no_noise if noise is None else noise, v.R0, self._angles, dv, plan.level, plan.off,
+            plan.f_high_each, *self._kernel_args)
         if s.n_agents > 1:
             self._pairs(plan, dv)
+        if not plan.simple:  # as _hold_back, whose attitude part follows the turn below
+            if frozen is not None:
+                z[frozen], dv[frozen] = z0, 0.0
+            z[plan.off, _CONTROLLER_STATE] = 0.0
+            self.velocity_pid[plan.off] = 0.0
         quadrotor_kernel.integrate(s.attitude, v.phi, dv, s.position, s.velocity, s.acceleration, s.body_rate,
                                    v.omega, self.cfg.step_s)
+        if frozen is not None:
+            s.attitude[frozen] = q0
         self._finish(plan)
 
     def _finish(self, plan: _Plan) -> None:
@@ -306,9 +319,10 @@ class QuadrotorDynamics:
         next_edge = np.where(pending < c.watchdog_level_s, c.watchdog_level_s, c.watchdog_cutoff_s)
         until = now + float((next_edge - pending).min()) if pending.size else np.inf
         simple = bool(fly.all())
-        f_high: FloatArray | float = self.airframe.f_max if simple else np.where(off, 0.0, self.airframe.f_max)[:, None]
+        f_high_each = np.where(off, 0.0, self.airframe.f_max)
+        f_high: FloatArray | float = self.airframe.f_max if simple else f_high_each[:, None]
         return _Plan(simple, fly, fall & ~off, land & ~off, fall & (phase == Watchdog.LEVEL), off, frozen, live,
-                     f_high, pair_mask, until)
+                     f_high, f_high_each, pair_mask, until)
 
     def _setpoints(self, command: FloatArray, plan: _Plan) -> FloatArray:
         """Velocity setpoints by role."""

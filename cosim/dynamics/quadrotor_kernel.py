@@ -5,8 +5,9 @@ handful of drones its cost is the ~60 NumPy calls per 10 ms step, not the
 arithmetic. :func:`controlled_dv` does the same maths drone by drone (velocity
 PID, attitude error, the 500 Hz ticks with their saturation, thrust, drag,
 gravity) and :func:`integrate` the end of the step (attitude turn, position,
-velocity). Only the everyone-flies case comes here; the random draws and the
-pairwise terms stay in NumPy. Tested against the reference in
+velocity). The roles of drones that do not fly (setpoints, levelling, motors
+off, frozen) are set and applied around them as in the reference; the random
+draws and the pairwise terms stay in NumPy. Tested against the reference in
 ``tests/test_quadrotor.py``.
 """
 
@@ -70,17 +71,19 @@ def _times(z: np.ndarray, A: np.ndarray, buf: np.ndarray) -> None:
 @jit
 def controlled_dv(q: np.ndarray, v_sp: np.ndarray, v_est: np.ndarray, pid: np.ndarray, z: np.ndarray,
                   yaw_sp_plus_pi: np.ndarray, velocity: np.ndarray, wind: np.ndarray, motor_noise: np.ndarray,
-                  R0: np.ndarray, angles: np.ndarray, dv: np.ndarray, dt: float, kp: np.ndarray, ki: np.ndarray,
+                  R0: np.ndarray, angles: np.ndarray, dv: np.ndarray, level: np.ndarray, off: np.ndarray,
+                  f_high: np.ndarray, dt: float, kp: np.ndarray, ki: np.ndarray,
                   out_low: np.ndarray, out_high: np.ndarray, thrust_base: float, gyro_coef: np.ndarray,
                   step: np.ndarray, commands: np.ndarray, first: np.ndarray, tick: np.ndarray,
-                  command: np.ndarray, rest: np.ndarray, rest_commands: np.ndarray, ticks: int, f_high: float,
+                  command: np.ndarray, rest: np.ndarray, rest_commands: np.ndarray, ticks: int,
                   i_low: np.ndarray, i_high: np.ndarray, inv_dt_mass: float, inv_mass: float, drag_dv: np.ndarray,
                   gravity_dv: float) -> None:
     """The controlled part of a step for every drone: fills ``R0`` (n, 3, 3), ``angles`` (n, 3), ``dv`` (n, 3).
 
     Advances ``pid`` (n, 6) and the fast state ``z`` (n, 37) in place; ``motor_noise``
-    (n, 4) multiplies the motor thrusts first (zeros: none). Column numbers are
-    those of :data:`cosim.dynamics.rigid_body.LAYOUT`.
+    (n, 4) multiplies the motor thrusts first (zeros: none). Drones in ``level`` (n,)
+    get no tilt setpoint, those in ``off`` no thrust setpoint; ``f_high`` (n,) are the
+    motor limits, N. Column numbers are those of :data:`cosim.dynamics.rigid_body.LAYOUT`.
     """
     n = q.shape[0]
     width = z.shape[1]
@@ -104,6 +107,10 @@ def controlled_dv(q: np.ndarray, v_sp: np.ndarray, v_est: np.ndarray, pid: np.nd
         u[2] += thrust_base
         for c in range(3):
             u[c] = min(max(u[c], out_low[c]), out_high[c])
+        if level[i]:
+            u[0] = u[1] = 0.0
+        if off[i]:
+            u[2] = 0.0
         zi = z[i]
         zi[0], zi[1] = u[0] - roll, u[1] - pitch
         e = (yaw_sp_plus_pi[i] - yaw) % (2.0 * math.pi)
@@ -113,7 +120,7 @@ def controlled_dv(q: np.ndarray, v_sp: np.ndarray, v_est: np.ndarray, pid: np.nd
         zi[30], zi[31], zi[32] = gyro_coef[0] * w1 * w2, gyro_coef[1] * w2 * w0, gyro_coef[2] * w0 * w1
         for m in range(4):
             zi[18 + m] += zi[18 + m] * motor_noise[i, m]
-        _advance_ticks(zi, step, commands, first, tick, command, rest, rest_commands, ticks, f_high, 33, buf, u)
+        _advance_ticks(zi, step, commands, first, tick, command, rest, rest_commands, ticks, f_high[i], 33, buf, u)
         for k in range(6):
             zi[9 + k] = min(max(zi[9 + k], i_low[k]), i_high[k])
         impulse = zi[28]
