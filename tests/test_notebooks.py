@@ -1,10 +1,12 @@
 """The analysis notebooks: stored without outputs, and each one runs end to end on short simulations.
 
-Every notebook is executed in a fresh Jupyter kernel (nbclient) running this
-interpreter, with papermill-style parameters injected after its
-``parameters`` cell: a few simulated seconds, and results and figures in a
-temporary directory. ``make_figures.py`` (the README's one command) runs the
-same notebooks without Jupyter.
+Every notebook's code cells run in order, with papermill-style parameters
+injected after its ``parameters`` cell (a few simulated seconds, results and
+figures in temporary directories), through ``make_figures.run_notebook``:
+the code path of the README's one command, in this process, so the imports
+are paid once instead of once per kernel. One notebook also runs in a fresh
+Jupyter kernel (nbclient) to keep the Jupyter path honest; notebooks use no
+IPython magics or shell escapes, so both ways run the same code.
 """
 
 from __future__ import annotations
@@ -15,12 +17,15 @@ import sys
 from pathlib import Path
 from types import ModuleType
 
+import matplotlib
 import nbformat
 import pytest
 from nbclient import NotebookClient
 
 from cosim.results import read_attrs
 from tests.conftest import CONFIGS, ROOT
+
+matplotlib.use("Agg")  # the notebooks run in this process: files only, never a window
 
 ANALYSIS = ROOT / "analysis"
 NOTEBOOKS = sorted(ANALYSIS.glob("*.ipynb"))
@@ -64,6 +69,8 @@ def test_notebook_is_stored_thin_and_without_outputs(path: Path) -> None:
     assert "duration_s" in code[0].source and "results_dir" in code[0].source
     for cell in code:
         assert cell.outputs == [] and cell.execution_count is None, "strip outputs before committing"
+        magic = [line for line in cell.source.splitlines() if line.lstrip().startswith(("%", "!"))]
+        assert not magic, f"no IPython magics or shell escapes (make_figures runs the cells as Python): {magic}"
 
 
 @pytest.fixture(scope="module")
@@ -73,17 +80,29 @@ def results_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
-def test_notebook_runs_and_writes_its_figures(path: Path, tmp_path: Path, kernel_path: Path, results_dir: Path,
-                                              monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("JUPYTER_PATH", str(kernel_path))
-    nb = nbformat.read(path, as_version=4)
+def test_notebook_runs_and_writes_its_figures(path: Path, tmp_path: Path, results_dir: Path) -> None:
+    """The code cells, as ``make_figures.py`` runs them; the working directory is restored afterwards."""
+    cwd = Path.cwd()
     figures = tmp_path / "figures"
-    inject(nb, {"results_dir": str(results_dir), "figures_dir": str(figures), "duration_s": DURATION_S})
-    NotebookClient(nb, timeout=CELL_TIMEOUT_S, kernel_name=KERNEL,
-                   resources={"metadata": {"path": str(ANALYSIS)}}).execute()
+    make_figures().run_notebook(path, {"results_dir": str(results_dir), "figures_dir": str(figures),
+                                       "duration_s": DURATION_S})
     written = sorted(p.name for p in figures.glob("*.png"))
     assert written, f"{path.name} wrote no figure"
     assert all(name.startswith(path.stem) for name in written), written
+    assert Path.cwd() == cwd
+
+
+def test_a_notebook_runs_in_a_fresh_jupyter_kernel(tmp_path: Path, kernel_path: Path,
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    """The cheapest notebook (pulse-coupled runs take milliseconds) in Jupyter, parameters injected as papermill does."""
+    monkeypatch.setenv("JUPYTER_PATH", str(kernel_path))
+    nb = nbformat.read(ANALYSIS / "pulse_coupled.ipynb", as_version=4)
+    figures = tmp_path / "figures"
+    inject(nb, {"results_dir": str(tmp_path / "results"), "figures_dir": str(figures), "duration_s": 2.0})
+    NotebookClient(nb, timeout=CELL_TIMEOUT_S, kernel_name=KERNEL,
+                   resources={"metadata": {"path": str(ANALYSIS)}}).execute()
+    assert sorted(p.name for p in figures.glob("*.png")) == [
+        "pulse_coupled_n9.png", "pulse_coupled_sqrt.png", "pulse_coupled_theory.png"]
 
 
 def make_figures() -> ModuleType:
@@ -106,14 +125,3 @@ def test_ensure_result_reuses_a_result_only_for_the_same_resolved_config(tmp_pat
     assert read_attrs(path)["duration_s"] == 1.5
     renamed = ensure_result(PCO_N9, tmp_path, duration_s=1.0, sets=["name=other"])
     assert renamed == tmp_path / "other.h5" and renamed.is_file()
-
-
-def test_make_figures_runs_notebook_code_without_jupyter(tmp_path: Path) -> None:
-    """The cheapest notebook (pulse-coupled runs take milliseconds), in this process."""
-    cwd = Path.cwd()
-    figures = tmp_path / "figures"
-    make_figures().run_notebook(ANALYSIS / "pulse_coupled.ipynb", {
-        "results_dir": str(tmp_path / "results"), "figures_dir": str(figures), "duration_s": 2.0})
-    assert sorted(p.name for p in figures.glob("*.png")) == [
-        "pulse_coupled_n9.png", "pulse_coupled_sqrt.png", "pulse_coupled_theory.png"]
-    assert Path.cwd() == cwd
