@@ -109,7 +109,8 @@ def _run(args: argparse.Namespace, argv: list[str]) -> ExitCode:
     loaded = _load(args)
     if loaded is None:
         return ExitCode.CONFIG
-    from cosim.runner import OutputError, Terminated, run  # heavy imports only when running
+    from cosim.runner import OutputError, Terminated, result_path, run  # heavy imports only when running
+    from cosim.world import NumericalError
 
     try:
         report = run(loaded, args.out, force=args.force, progress=not args.quiet, argv=argv)
@@ -121,6 +122,11 @@ def _run(args: argparse.Namespace, argv: list[str]) -> ExitCode:
         return _fail(args, ExitCode.INTERRUPTED, "interrupted; the partial result is kept as .part")
     except OSError as exc:
         return _fail(args, ExitCode.OUTPUT, f"output error: {exc}")
+    except NumericalError as exc:
+        final = result_path(loaded.config, args.out)
+        part = final.with_name(final.name + ".part")
+        return _fail(args, ExitCode.RUN_FAILED,
+                     f"simulation stopped: {exc}; the partial result is kept as {part} (status failed)")
     except Exception as exc:  # a bug or numerical failure: say so without a traceback wall
         return _fail(args, ExitCode.RUN_FAILED, f"simulation failed: {type(exc).__name__}: {exc}")
     if args.json:

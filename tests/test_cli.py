@@ -7,10 +7,8 @@ import json
 import os
 import re
 import shutil
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import h5py
@@ -351,89 +349,7 @@ def test_failed_forced_run_keeps_the_old_result(tmp_path: Path, capsys: pytest.C
     assert attrs["seed_entropy"] == "99"
 
 
-# -- cosim run: Ctrl-C and SIGTERM ------------------------------------------------------------
-
-
-def _wait_for_growing_part(proc: subprocess.Popen[bytes], part: Path, deadline: float) -> None:
-    """Poll until ``part`` exists and has grown past its first seen size (or fail at the deadline)."""
-    first = None
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            pytest.fail(f"cosim exited early with {proc.returncode}")
-        if part.exists():
-            size = part.stat().st_size
-            if first is None:
-                first = size
-            elif size > first:
-                return
-        time.sleep(0.05)
-    pytest.fail(f"{part} did not appear and grow in time")
-
-
-@pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
-@pytest.mark.parametrize(("signum", "expected"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)],
-                         ids=["SIGINT", "SIGTERM"])
-def test_signal_keeps_an_interrupted_part(tmp_path: Path, signum: signal.Signals, expected: int) -> None:
-    """SIGINT exits 130 and SIGTERM 143; the readable .part stays, marked interrupted; no .h5."""
-    out = tmp_path / "out"
-    part, final = out / "n5_quincunx.h5.part", out / "n5_quincunx.h5"
-    # a parent that ignores SIGINT (a background job) would pass that on: restore the default
-    proc = subprocess.Popen(
-        [str(COSIM), "run", str(N5), "--duration", "100000", "--out", str(out)],
-        stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
-    )
-    try:
-        _wait_for_growing_part(proc, part, time.monotonic() + SUBPROCESS_TIMEOUT_S)
-        proc.send_signal(signum)
-        stdout, stderr = proc.communicate(timeout=SUBPROCESS_TIMEOUT_S)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-    assert proc.returncode == expected, stderr.decode()
-    text = stderr.decode()
-    no_traceback(text)
-    assert text.splitlines()[-1].startswith("error: ") and ".part" in text
-    assert stdout == b""
-    assert part.exists() and not final.exists()
-    attrs = read_attrs(part, check=False)
-    assert attrs["status"] == "interrupted"
-    assert attrs["seed_entropy"] == "1"
-    with h5py.File(part, "r") as f:
-        n = f["time"].shape[0]
-        assert n > 0
-        assert f["position"].shape == (n, 5, 3)
-        t = f["time"][:]
-        assert np.all(np.diff(t) > 0) and np.isfinite(f["position"][:]).all()
-        assert f["radio/tx_start"].shape[0] > 0
-
-
-@pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
-def test_sigterm_during_forced_run_keeps_the_old_result(tmp_path: Path,
-                                                        capsys: pytest.CaptureFixture[str]) -> None:
-    """A --force run killed by SIGTERM leaves the old complete file byte for byte."""
-    code, _, _ = cli(capsys, "run", N5, "--out", tmp_path, "--duration", "1", "--quiet")
-    assert code == ExitCode.OK
-    final, part = tmp_path / "n5_quincunx.h5", tmp_path / "n5_quincunx.h5.part"
-    before = sha256(final)
-    proc = subprocess.Popen(
-        [str(COSIM), "run", str(N5), "--duration", "100000", "--out", str(tmp_path), "--force", "--seed", "5"],
-        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-    )
-    try:
-        _wait_for_growing_part(proc, part, time.monotonic() + SUBPROCESS_TIMEOUT_S)
-        proc.send_signal(signal.SIGTERM)
-        _, stderr = proc.communicate(timeout=SUBPROCESS_TIMEOUT_S)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-    assert proc.returncode == ExitCode.TERMINATED, stderr.decode()
-    assert sha256(final) == before
-    assert read_attrs(final)["seed_entropy"] == "1"
-    attrs = read_attrs(part, check=False)
-    assert attrs["status"] == "interrupted" and attrs["seed_entropy"] == "5"
+# -- cosim run: Ctrl-C and SIGTERM (signals in a subprocess: tests/test_hardening_killed.py) ----------
 
 
 def test_summary_refuses_an_interrupted_part(tmp_path: Path, capsys: pytest.CaptureFixture[str],
