@@ -155,3 +155,50 @@ def test_the_swarm_lands_together_at_the_end() -> None:
     assert heights_arr[49].min() > 0.9  # still flying at 4.9 s
     assert heights_arr[-1].max() < 0.05
     assert np.abs(world.state.velocity[:, :2]).max() < 0.05
+
+
+def _newcomer_drag(world: World, join_s: float, newcomer: int) -> float:
+    """How far the five incumbents' mean phase moved towards the newcomer, as a fraction of its gap.
+
+    Measured in the frame turning at the 1 Hz natural frequency: 1 is all the way
+    to the newcomer, 1/6 is the six drones' mean.
+    """
+    fw, two_pi = world.firmware, 2.0 * np.pi
+
+    def rotating(t: float) -> np.ndarray:
+        return fw.theta(t) - two_pi * t
+
+    world.run(join_s)
+    swarm = np.angle(np.exp(1j * rotating(join_s)[:5]).mean())
+    world.run(join_s + 0.001)
+    gap = np.angle(np.exp(1j * (rotating(world.now)[newcomer] - swarm)))
+    world.run(join_s + 5.0)
+    meeting = np.angle(np.exp(1j * rotating(world.now)[:5]).mean())
+    return float(np.angle(np.exp(1j * (meeting - swarm))) / gap)
+
+
+@pytest.mark.parametrize("seed", [1, 3])
+def test_a_newcomer_deaf_while_taking_off_drags_the_swarm_at_strong_coupling(seed: int) -> None:
+    """coupling_from = swarming: the newcomer beacons through its 2 s take-off but does not listen, so
+    the incumbents close tan(gap / 2) ~ exp(-r K T) before it answers; at K = 0.25 they go nearly all
+    the way (the paper's Fig. 4), at K = 0.05 much less; coupling from switch-on meets at the mean."""
+    def drag(k: float, coupling_from: str) -> float:
+        cfg = load_config(CONFIGS / "paper" / "sync_k_0_25.toml",
+                          [f"oscillator.coupling_k={k}", f"oscillator.coupling_from={coupling_from}"]).config
+        world = World(cfg, seed)
+        return _newcomer_drag(world, 20.0, world.ids.index("cf6"))
+
+    deaf_strong, deaf_weak = drag(0.25, "swarming"), drag(0.05, "swarming")
+    assert deaf_strong > 0.9
+    assert deaf_weak < deaf_strong - 0.2
+    assert drag(0.25, "switch_on") == pytest.approx(1 / 6, abs=0.06)
+
+
+def test_coupling_from_swarming_leaves_phases_free_during_the_take_off() -> None:
+    cfg = load_config(CONFIGS / "paper" / "sync_k_0_25.toml", ["oscillator.coupling_from=swarming"]).config
+    world = World(cfg, 2)
+    world.run(1.9)  # take-off lasts 2 s: no phase has been pulled yet
+    free = world.firmware.theta(1.9) - world.firmware.omega * 1.9
+    np.testing.assert_allclose(np.angle(np.exp(1j * (free - world.initial.theta)))[:5], 0.0, atol=1e-9)
+    world.run(6.0)
+    assert order_parameter(world.firmware.theta(6.0)[None, :5], np.ones((1, 5), dtype=bool))[0] > 0.99

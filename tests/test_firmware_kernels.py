@@ -25,6 +25,7 @@ VARIANTS = {
     "primary_phase": ["firmware.tx_schedule=primary_phase"],
     "periodic_random_fast": ["firmware.tx_schedule=periodic_random", "firmware.tx_rate_hz=40.0"],
     "fail_leave_rejoin": [FAIL_AND_REJOIN],
+    "coupling_from_swarming": ["oscillator.coupling_from=swarming", "oscillator.coupling_k=0.25", FAIL_AND_REJOIN],
     "coincident_start": ['formation.kind=explicit',
                          'formation.positions_m=[[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.5, 0.0, 0.0]]'],
 }

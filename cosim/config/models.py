@@ -118,6 +118,13 @@ class FormationKind(StrEnum):
     EXPLICIT = "explicit"
 
 
+class CouplingStart(StrEnum):
+    """When a drone starts to apply the phase rule to the pulses it hears."""
+
+    SWITCH_ON = "switch_on"  # from the moment it is switched on, during its take-off too
+    SWARMING = "swarming"  # once airborne and swarming: it beacons, deaf to the others, while taking off
+
+
 class EventKind(StrEnum):
     """Timed scenario events."""
 
@@ -191,6 +198,7 @@ class OscillatorConfig(Cfg):
     initial_phases_rad: list[Annotated[float, Field(ge=0, lt=6.283185307179586)]] | None = None
     # std of each drone's crystal error, applied to theta's frequency and the transmit period alike
     clock_drift_ppm: Annotated[float, Field(ge=0, le=10_000)] = 0.0
+    coupling_from: Lax[CouplingStart] = CouplingStart.SWITCH_ON
 
     @model_validator(mode="after")
     def _check(self) -> OscillatorConfig:

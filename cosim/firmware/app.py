@@ -35,7 +35,7 @@ import numpy as np
 import simpy
 from numpy.typing import NDArray
 
-from cosim.config.models import SetpointMode, SimConfig, Smoothing, TxSchedule
+from cosim.config.models import CouplingStart, SetpointMode, SimConfig, Smoothing, TxSchedule
 from cosim.dynamics.kinematic import limit_speed
 from cosim.firmware import kernels
 from cosim.firmware.coupling import TWO_PI, desync_shift, swarm_displacement, wrap_phase
@@ -85,6 +85,7 @@ class SwarmFirmware:
         self._transmit, self._position = transmit, position_estimate
         self._schedule = cfg.firmware.tx_schedule
         self._k = cfg.oscillator.coupling_k
+        self._couple_when_swarming = cfg.oscillator.coupling_from == CouplingStart.SWARMING
         self._dither = [stream(entropy, "firmware.dither", i) for i in range(n)]
         self.omega = np.full(n, TWO_PI * cfg.oscillator.natural_frequency_hz)
         self.theta0, self.theta_t = np.zeros(n), np.zeros(n)
@@ -275,7 +276,8 @@ class SwarmFirmware:
         omega = self.omega[idx]
         theta_i = self.theta0[idx] + omega * (t - self.theta_t[idx])
         dtheta = (pulse.theta_rad + omega * (t - t_sent)) - theta_i
-        new_theta = theta_i + self._k * np.sin(dtheta)
+        k = self._k if not self._couple_when_swarming else np.where(self.swarm_from[idx] <= t, self._k, 0.0)
+        new_theta = theta_i + k * np.sin(dtheta)
         if self._schedule != TxSchedule.PRIMARY_PHASE:
             new_theta = wrap_phase(new_theta)
         self.theta0[idx], self.theta_t[idx] = new_theta, t
@@ -361,4 +363,5 @@ def _kernel_parameters(cfg: SimConfig) -> tuple[FloatArray, NDArray[np.int64]]:
     v = np.zeros(kernels.N_VARIANTS, dtype=np.int64)
     v[kernels.V_SCHEDULE], v[kernels.V_SMOOTHING] = _SCHEDULE_CODE[fw.tx_schedule], _SMOOTHING_CODE[sw.smoothing]
     v[kernels.V_SETPOINT], v[kernels.V_WINDOW] = _SETPOINT_CODE[sw.setpoint], sw.smoothing_window
+    v[kernels.V_COUPLE_WHEN_SWARMING] = cfg.oscillator.coupling_from == CouplingStart.SWARMING
     return p, v

@@ -27,9 +27,10 @@ P_K, P_A, P_B_LENGTH, P_J, P_MIN_DISTANCE, P_ALPHA = 0, 1, 2, 3, 4, 5
 P_POSITION_STEP, P_MAX_LEAD, P_VELOCITY_STEP, P_MAX_SPEED, P_DESYNC_ALPHA = 6, 7, 8, 9, 10
 N_FLOAT_PARAMS = 11
 # variants: schedule (0 primary_phase, 1 periodic_random, 2 dual_phase), smoothing (0 none,
-# 1 exponential, 2 moving average), setpoint (0 velocity, 1 position, 2 position_step), MA window
-V_SCHEDULE, V_SMOOTHING, V_SETPOINT, V_WINDOW = 0, 1, 2, 3
-N_VARIANTS = 4
+# 1 exponential, 2 moving average), setpoint (0 velocity, 1 position, 2 position_step), MA window,
+# phase rule applied only once swarming (1) or from switch-on (0)
+V_SCHEDULE, V_SMOOTHING, V_SETPOINT, V_WINDOW, V_COUPLE_WHEN_SWARMING = 0, 1, 2, 3, 4
+N_VARIANTS = 5
 
 
 @jit
@@ -109,7 +110,8 @@ def receive(idx: NDArray[np.intp], t: float, t_sent: float, theta_j: float, x_j:
         w = omega[i]
         theta_i = theta0[i] + w * (t - theta_t[i])
         dtheta = (theta_j + w * (t - t_sent)) - theta_i
-        new_theta = theta_i + p[P_K] * math.sin(dtheta)
+        k = p[P_K] if v[V_COUPLE_WHEN_SWARMING] == 0 or swarm_from[i] <= t else 0.0
+        new_theta = theta_i + k * math.sin(dtheta)
         if schedule != 0:
             new_theta = new_theta % TWO_PI
         theta0[i], theta_t[i] = new_theta, t
