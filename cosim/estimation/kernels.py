@@ -140,21 +140,22 @@ def predict(x: np.ndarray, P: np.ndarray, q: np.ndarray, R: np.ndarray, f: np.nd
                     Fa[r, c] = F[r, 6] * A[0, c] + F[r, 7] * A[1, c] + F[r, 8] * A[2, c]
             F[:, 6:] = Fa
         Pi = P[i]
-        for r in range(9):
-            for c in range(9):
-                acc = 0.0
-                for k in range(9):
-                    acc += F[r, k] * Pi[k, c]
-                FP[r, c] = acc
-        for r in range(9):
-            for c in range(9):
-                acc = 0.0
-                for k in range(9):
-                    acc += FP[r, k] * F[c, k]
-                Pi[r, c] = acc
+        _product(F, Pi, FP)
+        _product(FP, F.T, Pi)
         for k in range(9):
             Pi[k, k] += Q[k]
         _condition(Pi)
+
+
+@jit
+def _product(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
+    """``out = A @ B`` for small matrices (``out`` must not alias them)."""
+    for r in range(A.shape[0]):
+        for c in range(B.shape[1]):
+            acc = 0.0
+            for k in range(A.shape[1]):
+                acc += A[r, k] * B[k, c]
+            out[r, c] = acc
 
 
 @jit
