@@ -402,6 +402,7 @@ def test_recorded_variables() -> None:
     assert (row["position_var"] < 1e-5).all() and (h.est.record()["fused_angles"] == 0).all()
     assert np.abs(row["velocity_est"]).max() < 0.05 and np.isfinite(h.est.P).all()
     assert (h.est.x[:, VEL] == h.est.velocity()).all()
+    assert h.est.attrs() == {"estimator_tick_code": "compiled (numba)" if kernels.AVAILABLE else "numpy"}
 
 
 def test_geometry_error_makes_the_error_systematic_not_the_jitter() -> None:

@@ -346,6 +346,7 @@ def test_parameters_and_recorded_variables() -> None:
     assert attrs["quadrotor_mass_kg"] == 0.027 and attrs["quadrotor_motor_time_constant_s"] == 0.0647
     assert attrs["controller_rate_kp_n_m_s"][0] == pytest.approx(2.39148e-3)
     assert attrs["disturbance_gust_std_m_s"] == 0.1 and attrs["quadrotor_tick_s"] == pytest.approx(0.002)
+    assert attrs["quadrotor_step_code"] == ("compiled (numba)" if quadrotor_kernel.AVAILABLE else "numpy")
     shapes = {"agent": 2, "axis": 3}
     values = dyn.record()
     for v in dyn.recorded_variables():

@@ -415,6 +415,7 @@ class QuadrotorDynamics:
                 "increment; velocity by the first-order tilted thrust impulse; trapezoidal position"
             ),
             "quadrotor_tick_s": self.tick_s,
+            "quadrotor_step_code": "compiled (numba)" if self.compiled else "numpy",
             "quadrotor_hover_thrust_per_motor_n": self.airframe.hover_thrust_per_motor,
             "quadrotor_collision_distance_m": 2.0 * cfg.quadrotor.rotor_radius_m,
         }

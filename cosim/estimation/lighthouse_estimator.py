@@ -137,6 +137,10 @@ class LighthouseEstimator:
             Variable("fused_angles", ("agent",), "i4", "1", "sweep angles fused since the previous sample"),
         ]
 
+    def attrs(self) -> dict[str, str]:
+        """Which code ran the filter (the two agree to rounding, so runs differ after chaos amplifies it)."""
+        return {"estimator_tick_code": "compiled (numba)" if self.compiled else "numpy"}
+
     def record(self) -> dict[str, np.ndarray]:
         """Current values of :meth:`recorded_variables`; restarts the innovation statistics."""
         rms = np.sqrt(self._innovation_sq / np.maximum(self._innovation_n, 1.0))
