@@ -152,7 +152,10 @@ class World:
             "estimator": cfg.estimator.model.value,
             "tx_period_s": self.initial.tx_period_s, "natural_frequency_hz": self.initial.frequency_hz,
             "clock_drift_ppm": self.initial.clock_drift_ppm,
+            "firmware_code": "compiled (numba)" if self.firmware.compiled else "numpy",
         }
+        if isinstance(self.dynamics, KinematicDynamics):
+            attrs["kinematic_step_code"] = "compiled (numba)" if self.dynamics.compiled else "numpy"
         if cfg.takeoff.landing_s > 0:  # replay flies up to here and lands the drones itself
             attrs["landing_start_s"] = cfg.duration_s - min(cfg.takeoff.landing_s, cfg.duration_s)
         for part in (self.dynamics, self.estimator, self.medium):
