@@ -157,7 +157,7 @@ class LinkSpec:
     """Link-table layout (:mod:`cosim.h5links`): window length, s, and the most rows written."""
 
     window_s: float = 1.0
-    max_rows: int = 10_000_000
+    max_rows: int = 5_000_000  # ~100 MB before compression; a range-limited N = 1000 minute is ~6e5
 
 
 class FrameLog:
