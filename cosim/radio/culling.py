@@ -20,8 +20,13 @@ from cosim.state import FloatArray
 
 IntArray = NDArray[np.intp]
 
-AUTO_MIN_AGENTS = 128
-"""``culling = "auto"`` culls from this many agents on, when the swarm is wider than twice the range."""
+AUTO_MIN_AGENTS = 4096
+"""``culling = "auto"`` culls from this many agents on, when the swarm is wider than twice the range.
+
+Measured (radio-only, fixed density, drones creeping, loaded 2-vCPU host): a frame costs
+~40-55 us either way at N = 1000 and 3000 (the per-frame Python and the dense (n,) outcome
+vector dominate, not the range test), 136 us culled against 158 us dense at N = 10000.
+"""
 
 
 def use_culling(mode: Culling, position: FloatArray, range_m: float) -> bool:

@@ -40,7 +40,7 @@ RECEIVER_DOWN test sees the status as it is when the end event runs.
 The outcome array is new for every frame and passed to all of that frame's
 listeners: a listener may keep it, but must not modify it (copy it first).
 
-**Culling.** With ``radio.culling`` on (or "auto" for wide swarms of 128 and
+**Culling.** With ``radio.culling`` on (or "auto" for wide swarms of 4096 and
 more) a sender's row is computed over the candidates of a k-d tree
 (:mod:`cosim.radio.culling`), the same arithmetic on fewer receivers: the
 outcomes are those of the unculled medium. The medium fidelity options
