@@ -73,7 +73,7 @@ def test_fidelity_scenarios_exercise_capture_and_bursts() -> None:
     """The generator is not vacuous: captures, burst losses and other-channel receptions occur."""
     seen = {"captured": False, "burst": False, "other": False}
 
-    @settings(max_examples=100, deadline=None, database=None)
+    @settings(max_examples=150, deadline=None, database=None, derandomize=True)  # no flake: a fixed sample
     @given(sc=fidelity_scenarios())
     def probe(sc: Scenario) -> None:
         got = reference(sc, simulate(FidelityMedium, sc).frames)
