@@ -38,7 +38,8 @@ def exponent_lines(records: list[Record]) -> list[str]:
         ns = [n for n, _ in pts]
         tail = exponent(pts, FIT_FROM_N)
         tail_txt = f", {tail:.2f} over N >= {FIT_FROM_N}" if tail is not None else ""
-        lines.append(f"Scaling {name}: CPU-s per sim-s ~ N^{exponent(pts):.2f} over N = {min(ns)}..{max(ns)}{tail_txt}.")
+        fit = f"N^{exponent(pts):.2f} over N = {min(ns)}..{max(ns)}"
+        lines.append(f"Scaling {name}: CPU-s per sim-s ~ {fit}{tail_txt}.")
     return lines
 
 

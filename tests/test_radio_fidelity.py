@@ -228,3 +228,13 @@ def test_gilbert_elliott_stationary_start_and_memoryless_limit() -> None:
     p = ge_bad_probability(np.array([False, True, True]), np.array([np.inf, np.inf, 0.0]), GE)
     pi_b = GE.mean_bad_s / (GE.mean_good_s + GE.mean_bad_s)
     np.testing.assert_allclose(p, [pi_b, pi_b, 1.0])
+
+
+def test_fidelity_options_need_the_physical_medium() -> None:
+    """The ideal medium has no links to shadow or channels to split: asking for both is a config error."""
+    from cosim.config.loader import ConfigError, validate_data
+
+    with pytest.raises(ConfigError, match="n_channels, gilbert_elliott|gilbert_elliott, n_channels"):
+        validate_data({"radio": {"medium": "ideal", "n_channels": 2,
+                                 "gilbert_elliott": {"mean_good_s": 1.0, "mean_bad_s": 0.1}}}, "x.toml")
+    assert validate_data({"radio": {"n_channels": 2}}, "x.toml").radio.fidelity_options == ["n_channels"]

@@ -305,6 +305,24 @@ class RadioConfig(Cfg):
     culling: Lax[Culling] = Culling.AUTO
     culling_margin_m: PositiveFloat = 1.0
 
+    @model_validator(mode="after")
+    def _check(self) -> RadioConfig:
+        used = self.fidelity_options
+        if self.medium == MediumKind.IDEAL and used:
+            raise ValueError(f"{', '.join(used)} only apply to medium 'physical' (medium is 'ideal')")
+        return self
+
+    @property
+    def fidelity_options(self) -> list[str]:
+        """The medium fidelity options that are on (capture, shadowing, bursty loss, channels)."""
+        on = {
+            "capture_threshold_db": self.capture_threshold_db is not None,
+            "shadowing_sigma_db": self.shadowing_sigma_db > 0,
+            "gilbert_elliott": self.gilbert_elliott is not None,
+            "n_channels": self.n_channels > 1,
+        }
+        return [key for key, value in on.items() if value]
+
     @property
     def effective_sensitivity_dbm(self) -> float:
         """Configured sensitivity, or the datasheet value for the data rate."""

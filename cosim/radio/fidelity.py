@@ -60,12 +60,7 @@ _BURST = np.int8(Outcome.BURST_LOST)
 
 def needs_fidelity(radio: RadioConfig) -> bool:
     """Whether any fidelity option is on (else the plain physical medium is used)."""
-    return (
-        radio.capture_threshold_db is not None
-        or radio.shadowing_sigma_db > 0
-        or radio.gilbert_elliott is not None
-        or radio.n_channels > 1
-    )
+    return bool(radio.fidelity_options)
 
 
 @dataclass(slots=True, frozen=True)
