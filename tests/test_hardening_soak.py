@@ -1,0 +1,53 @@
+"""Short soak (the CI version of ``benchmarks/soak.py``): memory stops growing once the recorder's blocks are full.
+
+N = 20 kinematic drones on the physical medium for 120 simulated seconds,
+RSS sampled every 5 s. The warm-up (60 s) covers the first full block of
+every buffer (1024 samples at 20 Hz = 51.2 s; 1024 frames at 200 frames/s =
+5.1 s), after which the recorder allocates nothing new: the growth from
+there on must stay within the recorder's buffers once more (HDF5 keeps up
+to one chunk per dataset, and a chunk is one block) plus 4 MiB of allocator
+slack. Nothing about time is asserted.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import pytest
+
+from benchmarks.soak import recorder_buffer_bytes, soak, summary
+
+N, DURATION_S, EVERY_S, WARMUP_S = 20, 120.0, 5.0, 60.0
+SLACK_MIB = 4.0
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="RSS from /proc/self/statm")
+def test_rss_after_the_warm_up_stays_within_the_recorder_buffers() -> None:
+    """Growth after the warm-up <= 2 x the recorder's buffer bytes + 4 MiB; the run completes."""
+    curve, report = soak(N, DURATION_S, EVERY_S)
+    assert report["status"] == "complete" and report["n_frames"] > 0.9 * N * 10 * DURATION_S
+    assert curve.sim_s[-1] == pytest.approx(DURATION_S - EVERY_S) or curve.sim_s[-1] == DURATION_S
+    stats = summary(curve, WARMUP_S)
+    bound_mib = 2 * curve.buffer_mib + SLACK_MIB
+    assert 0 < curve.buffer_mib < 50
+    assert stats["growth_after_warmup_mib"] <= bound_mib, (stats, bound_mib, curve.rss_mib)
+
+
+def test_buffer_bytes_count_every_block() -> None:
+    """The bound's basis: samples, frames and totals blocks of a recorder, counted from its arrays."""
+    import tempfile
+    from pathlib import Path
+
+    from cosim.radio.outcomes import N_OUTCOMES
+    from cosim.recorder import Recorder
+    from cosim.world import DRONE_VARIABLES
+
+    with tempfile.TemporaryDirectory() as tmp:
+        rec = Recorder(Path(tmp) / "x.h5", ["a", "b"], DRONE_VARIABLES, store_outcome_matrix=True,
+                       root_attrs={}, flush_rows=100)
+        got = recorder_buffer_bytes(rec)
+        rec.abort("failed", "test")
+    per_row = 8 + 3 * (2 * 3 * 8) + 2 * (2 * 8) + 2 * 1  # time; position, velocity, setpoint; phases; status
+    per_frame = 8 + 8 + 4 + 2 + 2 * 1  # start, end, sender, payload, codes
+    totals = 2 * N_OUTCOMES * 8  # per agent and outcome, int64
+    assert got == 100 * (per_row + per_frame) + totals
