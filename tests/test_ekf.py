@@ -17,7 +17,7 @@ from cosim.estimation.ekf import (ATT, POS, VEL, EkfParams, ReferenceEkf, joint_
 from cosim.estimation.imu import Imu, quat_exp, quat_multiply, rotation, skew, specific_force
 from cosim.estimation.lighthouse import (GATE_WINDOW_MIN, BaseStation, deck_sensors, gate_batch, sensor_positions,
                                          sweep_angles, to_rotor_frame)
-from cosim.estimation import kernels
+from cosim import jit
 from cosim.estimation.lighthouse_estimator import LighthouseEstimator
 from cosim.results import open_dataset
 from cosim.state import FloatArray, Status, SwarmState
@@ -346,7 +346,7 @@ def test_only_flying_drones_are_updated_and_a_rejoining_drone_is_reset() -> None
     np.testing.assert_array_equal(h.est.P[1], np.diag(PARAMS.P0))
 
 
-@pytest.mark.skipif(not kernels.AVAILABLE, reason="numba is not installed")
+@pytest.mark.skipif(not jit.AVAILABLE, reason="numba is not installed")
 @pytest.mark.parametrize("lighthouse", [{}, {"sweep": {"geometry_error_m": 0.01, "geometry_error_rad": 0.002}}])
 def test_compiled_tick_equals_the_numpy_reference(lighthouse: dict[str, object]) -> None:
     """The compiled kernels follow the reference through a wrong start, occlusion and a drone that stops flying."""
@@ -402,7 +402,7 @@ def test_recorded_variables() -> None:
     assert (row["position_var"] < 1e-5).all() and (h.est.record()["fused_angles"] == 0).all()
     assert np.abs(row["velocity_est"]).max() < 0.05 and np.isfinite(h.est.P).all()
     assert (h.est.x[:, VEL] == h.est.velocity()).all()
-    assert h.est.attrs() == {"estimator_tick_code": "compiled (numba)" if kernels.AVAILABLE else "numpy"}
+    assert h.est.attrs() == {"estimator_tick_code": "compiled (numba)" if jit.AVAILABLE else "numpy"}
 
 
 def test_geometry_error_makes_the_error_systematic_not_the_jitter() -> None:

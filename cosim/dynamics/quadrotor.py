@@ -37,6 +37,7 @@ from cosim.dynamics.rigid_body import (
     LAYOUT, N_FEATURES, Airframe, attitude_features, euler_angles, euler_zyx, gyroscopic_acceleration,
     level_with_yaw, plant_tick_matrix, rotate_by_increment, thrust_delta_v, thrust_maps,
 )
+from cosim.jit import use_compiled
 from cosim.recorder import Variable
 from cosim.state import FloatArray, Status, SwarmState
 
@@ -146,9 +147,7 @@ class QuadrotorDynamics:
         self._collide2 = (2.0 * cfg.quadrotor.rotor_radius_m) ** 2
         self._cos_flip = float(np.cos(cfg.quadrotor.flip_tilt_rad))
         self._tan_cone = float(np.tan(cfg.disturbances.downwash_half_angle_rad))
-        if compiled and not quadrotor_kernel.AVAILABLE:
-            raise ValueError("compiled=True needs numba, which is not installed")
-        self.compiled = quadrotor_kernel.AVAILABLE if compiled is None else compiled
+        self.compiled = use_compiled(compiled)
         self._kernel_args = self._kernel_constants() if self.compiled else ()
         self._dv = np.empty((n, 3))
         self._no_noise = np.zeros((n, 4))

@@ -17,7 +17,8 @@ import math
 
 import numpy as np
 
-from cosim.estimation.kernels import AVAILABLE, jit, rotation_into
+from cosim.estimation.kernels import rotation_into
+from cosim.jit import AVAILABLE, jit
 
 __all__ = ["AVAILABLE", "controlled_dv", "integrate"]
 

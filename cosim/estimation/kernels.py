@@ -14,22 +14,10 @@ uses the reference.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from typing import Any
 
 import numpy as np
 
-try:
-    import numba
-except ImportError:  # pragma: no cover - depends on the environment
-    numba = None
-
-AVAILABLE = numba is not None
-
-
-def jit(fn: Callable[..., Any]) -> Callable[..., Any]:
-    """Compile ``fn`` with numba (cached on disk), or leave it as it is without numba."""
-    return numba.njit(cache=True, nogil=True)(fn) if numba is not None else fn
+from cosim.jit import jit
 
 
 @jit

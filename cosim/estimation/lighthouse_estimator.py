@@ -39,6 +39,7 @@ from cosim.estimation.lighthouse import (_GATE_ACCEPT, _GATE_WINDOW, GATE_UNIT_S
                                          MIN_Q_DENOMINATOR, TAN_TILTS, BaseStation, deck_sensors, faces_deck,
                                          gate_batch, in_field_of_view, occluded, perturbed, sensor_positions,
                                          sweep_angles, to_rotor_frame)
+from cosim.jit import use_compiled
 from cosim.recorder import Variable
 from cosim.rng import stream
 from cosim.state import FloatArray, Status, SwarmState
@@ -63,9 +64,7 @@ class LighthouseEstimator:
         lh = cfg.estimator.lighthouse
         n = state.n_agents
         self.state, self.cfg = state, lh
-        if compiled and not kernels.AVAILABLE:
-            raise ValueError("compiled=True needs numba, which is not installed")
-        self.compiled = kernels.AVAILABLE if compiled is None else compiled
+        self.compiled = use_compiled(compiled)
         self.params = EkfParams.from_config(lh.ekf, cfg.dynamics.gravity_m_s2)
         self.stations = [BaseStation.from_config(b) for b in lh.base_stations]
         geometry = stream(entropy, "estimator.lighthouse.geometry")
