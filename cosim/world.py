@@ -234,7 +234,9 @@ class World:
             detail = f"theta={join.theta:.6f}"
         else:
             assert event.frequency_hz is not None
-            self.firmware.set_frequency(i, event.frequency_hz)
+            # the same crystal times the new frequency: its drift applies to it too
+            drift = 1.0 + float(self.initial.clock_drift_ppm[i]) * 1e-6
+            self.firmware.set_frequency(i, event.frequency_hz * drift)
             detail = f"frequency_hz={event.frequency_hz}"
         for sink in self._event_sinks:
             sink(self.env.now, i, event.kind.value, detail)

@@ -146,3 +146,15 @@ def test_world_attrs_record_each_drones_clock_drift() -> None:
     drift = np.asarray(world.attrs()["clock_drift_ppm"])
     assert drift.shape == (len(world.ids),) and np.array_equal(drift, world.initial.clock_drift_ppm)
     assert np.all(drift != 0.0) and np.unique(drift).size == drift.size
+
+
+def test_a_frequency_change_keeps_the_drones_clock_drift() -> None:
+    from cosim.world import World
+
+    event = '{at_s = 1.0, kind = "set_frequency", drone = "cf2", frequency_hz = 2.0}'
+    cfg = load_config(CONFIGS / "smoke.toml", ["oscillator.clock_drift_ppm=50.0", f"events=[{event}]"]).config
+    world = World(cfg, 4)
+    world.run(1.5)
+    i = world.ids.index("cf2")
+    expected = 2.0 * math.pi * 2.0 * (1.0 + world.initial.clock_drift_ppm[i] * 1e-6)
+    assert world.firmware.omega[i] == pytest.approx(expected, rel=1e-15) and world.firmware.omega[i] != 4.0 * math.pi
