@@ -321,10 +321,12 @@ def test_a_run_that_raises_is_recorded_and_the_sweep_goes_on(
     assert code == ExitCode.RUN_FAILED and (report["n_ran"], report["n_failed"]) == (3, 1)
     table = read_table(tmp_path / "summary.h5")
     assert table["status"].values.tolist() == ["complete", "complete", "failed", "complete"]
-    assert table["error"].values[2].startswith("IsADirectoryError: ")
+    # the runner reports the failed rename as an OutputError naming the cause and the kept .part
+    error = str(table["error"].values[2])
+    assert error.startswith("OutputError: ") and "Is a directory" in error, error
     frames = table["n_frames"].values
     assert np.isnan(frames[2]) and not np.isnan(np.delete(frames, 2)).any()
-    assert f"error: run 2 ({sweep.runs[2].name}): IsADirectoryError" in err
+    assert f"error: run 2 ({sweep.runs[2].name}): OutputError" in err
 
 
 def test_killing_a_worker_mid_sweep_still_yields_every_result(cluster: Any, tmp_path: Path) -> None:
