@@ -310,9 +310,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ns3", type=Path, help="JSON lines of ns3_broadcast_bench.py to merge in")
     ap.add_argument("--sim-s", type=float, default=60.0, help="simulated seconds of the broadcast cases")
     ap.add_argument("--seed", type=int, default=1, help="positions and phases of the broadcast cases")
+    ap.add_argument("--only", action="append", metavar="TEXT",
+                    help="run only the cases whose scenario contains TEXT (repeatable)")
     a = ap.parse_args(argv)
     info = meta(sys.argv if argv is None else argv)
-    records = [run_case(case) for case in plan(a.quick, a.sim_s, a.seed)]
+    cases = [c for c in plan(a.quick, a.sim_s, a.seed) if not a.only or any(t in c.label["scenario"] for t in a.only)]
+    records = [run_case(case) for case in cases]
     if a.ns3 is not None:
         records += ns3_records(a.ns3)
     records = [r if "skipped" in r else derive(r) for r in records]
