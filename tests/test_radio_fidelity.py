@@ -238,3 +238,11 @@ def test_fidelity_options_need_the_physical_medium() -> None:
         validate_data({"radio": {"medium": "ideal", "n_channels": 2,
                                  "gilbert_elliott": {"mean_good_s": 1.0, "mean_bad_s": 0.1}}}, "x.toml")
     assert validate_data({"radio": {"n_channels": 2}}, "x.toml").radio.fidelity_options == ["n_channels"]
+
+
+def test_gilbert_elliott_refuses_swarms_too_large_for_its_dense_state() -> None:
+    """The per-link chains are dense (n, n): beyond MAX_GE_AGENTS the medium says so instead of exhausting memory."""
+    from cosim.radio.links import MAX_GE_AGENTS, GilbertElliottLinks
+
+    with pytest.raises(ValueError, match=f"at most {MAX_GE_AGENTS} agents"):
+        GilbertElliottLinks(GE, MAX_GE_AGENTS + 1, np.random.default_rng(0))

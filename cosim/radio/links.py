@@ -37,6 +37,9 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
 BoolArray = NDArray[np.bool_]
 
+MAX_GE_AGENTS = 4096
+"""Largest swarm with Gilbert-Elliott links (dense (n, n) state, 9 bytes per directed link)."""
+
 SHADOW_CLIP = 4.0
 """Shadowing is clipped to +- this many standard deviations."""
 
@@ -225,6 +228,9 @@ class GilbertElliottLinks:
     """
 
     def __init__(self, ge: GilbertElliottConfig, n_agents: int, rng: np.random.Generator) -> None:
+        if n_agents > MAX_GE_AGENTS:
+            raise ValueError(f"Gilbert-Elliott keeps dense per-link state: at most {MAX_GE_AGENTS} agents "
+                             f"(~{9 * MAX_GE_AGENTS**2 / 2**20:.0f} MiB), got {n_agents}")
         self._ge = ge
         self._rng = rng
         self._bad = np.zeros((n_agents, n_agents), dtype=bool)
