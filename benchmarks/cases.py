@@ -131,20 +131,36 @@ def _capture_environments() -> list[Any]:
     return envs
 
 
+def warm_kernels(cfg: Any) -> Record:
+    """Load (or compile) the numba kernels ``cfg`` uses with a 0.2 s world, timed on its own.
+
+    A process pays this once (about 0.5 CPU-s from the on-disk cache); the
+    cases report it as ``kernel_load_cpu_s`` and keep it out of the timed run.
+    """
+    from cosim.world import World
+
+    if cfg.model.value != "drone":
+        return {"kernel_load_cpu_s": 0.0}
+    short = cfg.model_copy(update={"duration_s": 0.2})
+    _, times = timed(lambda: World(short, 0).run(0.2))
+    return {"kernel_load_cpu_s": times["cpu_s"]}
+
+
 def pipeline_case(config: str, sets: list[str], label: str | None) -> Record:
     """``cosim run CONFIG --set ... --quiet`` in process: load_config + runner.run into a temporary directory."""
     from cosim import runner
     from cosim.config.loader import load_config
 
-    envs = _capture_environments()
     loaded = load_config(config, sets)
+    warm = warm_kernels(loaded.config)
+    envs = _capture_environments()
     n = len(loaded.config.agent_ids())
     with tempfile.TemporaryDirectory(prefix="cosim-bench-") as out_dir:
         report, times = timed(lambda: runner.run(loaded, Path(out_dir), progress=False))
         size = Path(report.output).stat().st_size
     return {
         "scenario": label or f"{loaded.config.name} pipeline", "N": n, "fidelity": _fidelity(loaded.config),
-        "engine": "cosim", "sim_s": loaded.config.duration_s, **times,
+        "engine": "cosim", "sim_s": loaded.config.duration_s, **times, **warm,
         "kernel_events": sum(next(env._eid) for env in envs), "events_counted": "scheduled",
         "frames": report.n_frames, "receptions_offered": report.n_frames * (n - 1),
         "output_bytes": size, "peak_rss_mib": peak_rss_mib(),
@@ -162,8 +178,9 @@ def world_case(config: str, sets: list[str], label: str | None) -> Record:
     from cosim.config.loader import load_config
     from cosim.world import World
 
-    envs = _capture_environments()
     cfg = load_config(config, sets).config
+    warm = warm_kernels(cfg)
+    envs = _capture_environments()
     entropy = cfg.seed if cfg.seed is not None else 0
 
     def build_and_run() -> tuple[Any, float]:
@@ -177,7 +194,7 @@ def world_case(config: str, sets: list[str], label: str | None) -> Record:
     n = len(world.ids)
     return {
         "scenario": label or f"{cfg.name} world only", "N": n, "fidelity": _fidelity(cfg), "engine": "cosim",
-        "sim_s": cfg.duration_s, **times, "setup_wall_s": setup, "culled": bool(getattr(world.medium, "culled", False)),
+        "sim_s": cfg.duration_s, **times, **warm, "setup_wall_s": setup, "culled": bool(getattr(world.medium, "culled", False)),
         "kernel_events": sum(next(env._eid) for env in envs), "events_counted": "scheduled",
         "frames": world.n_frames, "receptions_offered": world.n_frames * (n - 1), "peak_rss_mib": peak_rss_mib(),
     }

@@ -98,20 +98,24 @@ class LinkLog:
         self.close(before=int(window.min()) - 1)
 
     def close(self, before: float = math.inf) -> None:
-        """Write the windows with index below ``before`` (all by default)."""
+        """Write the windows with index below ``before`` (all by default), in one append."""
+        blocks: list[list[NDArray[np.int64]]] = []
+        rows = self.written
         for w in sorted(k for k in self._open if k < before):
             heard, delivered = self._open.pop(w).counts()
             idx = np.flatnonzero(heard)
-            if self._max_rows < 0 or self.written + idx.size > self._max_rows:
+            if self._max_rows < 0 or rows + idx.size > self._max_rows:
                 if self._max_rows >= 0:
                     self._g.attrs["link_table"] = f"truncated before window {w}"
                 self._max_rows = -1  # nothing more, not even a smaller later window
                 continue
             sender, receiver = np.divmod(idx, self._n)
-            n0 = self.written
-            block = [np.full(idx.size, w), sender, receiver, heard[idx], delivered[idx]]
-            append([(self._g["link"], np.arange(n0, n0 + idx.size)), *zip(self._dsets, block)], n0)
-            self.written = n0 + idx.size
+            blocks.append([np.full(idx.size, w), sender, receiver, heard[idx], delivered[idx]])
+            rows += idx.size
+        if rows > self.written:  # one resize + write per dataset: h5py's cost is per call, not per row
+            n0, columns = self.written, [np.concatenate(c) for c in zip(*blocks)]
+            append([(self._g["link"], np.arange(n0, rows)), *zip(self._dsets, columns)], n0)
+            self.written = rows
 
 
 
