@@ -92,6 +92,7 @@ class FidelityMedium(PhysicalMedium):
         self._cache_rows = radio.shadowing_coherence_s is None or radio.shadowing_sigma_db == 0
         self._templates = [np.where(self.channel == c, _BELOW, _OTHER).astype(np.int8) for c in range(radio.n_channels)]
         self._everyone = np.arange(n)
+        self._peer_cache: dict[int, NDArray[np.intp]] = {}
         self._n_captured = 0
 
     def _make_culling(self, radio: RadioConfig, range_m: float) -> Neighbours | None:
@@ -112,9 +113,12 @@ class FidelityMedium(PhysicalMedium):
         state = self._state
         if state.version != self._version or self._minus2x is None:
             self._new_positions(state.position)
-        cand = self._everyone if self._cull is None else self._cull.candidates(sender)
         ch = self.channel
-        same = cand[(ch[cand] == ch[sender]) & (cand != sender)]
+        if self._cull is None:
+            same = self._peers(sender)
+        else:
+            cand = self._cull.candidates(sender)
+            same = cand[(ch[cand] == ch[sender]) & (cand != sender)]
         d2 = squared_lengths(state.position, sender, same)
         shadow = self._shadowing.at(sender, same, self._env.now)
         audible = link_audible(d2, shadow, self._radio)
@@ -133,6 +137,14 @@ class FidelityMedium(PhysicalMedium):
             self._rows[sender] = row
         self._n_row_updates += 1
         return row
+
+    def _peers(self, sender: int) -> NDArray[np.intp]:
+        """Every other agent on ``sender``'s channel, ascending (cached: channels never change)."""
+        got = self._peer_cache.get(sender)
+        if got is None:
+            got = self._peer_cache[sender] = np.flatnonzero((self.channel == self.channel[sender])
+                                                            & (self._everyone != sender))
+        return got
 
     def _end(self, event: Event) -> None:
         """End event: outcomes as in the physical medium, then capture, loss and the link chains."""

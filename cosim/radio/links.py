@@ -241,9 +241,9 @@ class GilbertElliottLinks:
         """Advance links ``sender -> receivers`` to ``t``; return which of them lose this frame."""
         u = self._rng.random(len(receivers))
         v = self._rng.random(len(receivers))
-        bad = self._bad[sender, receivers]
-        bad = u < ge_bad_probability(bad, t - self._t[sender, receivers], self._ge)
-        self._bad[sender, receivers] = bad
-        self._t[sender, receivers] = t
+        bad_row, t_row = self._bad[sender], self._t[sender]  # row views: 1-d fancy indexing is cheaper
+        bad = u < ge_bad_probability(bad_row[receivers], t - t_row[receivers], self._ge)
+        bad_row[receivers] = bad
+        t_row[receivers] = t
         lost: BoolArray = v < self._loss.take(bad.view(np.int8))
         return lost
