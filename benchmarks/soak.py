@@ -96,12 +96,15 @@ def soak_config(n: int, duration_s: float, seed: int) -> list[str]:
 
 
 def soak(n: int, duration_s: float, every_s: float, seed: int = 1, keep: Path | None = None,
-         partial: Path | None = None) -> tuple[Curve, dict[str, Any]]:
-    """Run the soak in this process; the RSS curve and the run report (with the file size)."""
+         partial: Path | None = None, extra: Sequence[str] = ()) -> tuple[Curve, dict[str, Any]]:
+    """Run the soak in this process; the RSS curve and the run report (with the file size).
+
+    ``extra`` are further ``--set`` overrides (e.g. a higher ``record.sample_rate_hz``).
+    """
     from cosim.config.loader import load_config
     from cosim.runner import run
 
-    loaded = load_config(BASE_CONFIG, soak_config(n, duration_s, seed))
+    loaded = load_config(BASE_CONFIG, [*soak_config(n, duration_s, seed), *extra])
     curve = Curve()
     t0 = time.perf_counter()
 

@@ -1,12 +1,16 @@
 """Command line: ``cosim run | validate | summary | plot | animate | sweep | replay``.
 
-Exit codes (:class:`ExitCode`): 0 success; 1 the simulation failed (the
-``.part`` is kept, marked failed); 2 usage error; 3 invalid config (nothing
-written); 4 output problem (exists without --force, not writable); 5 not a
-usable result file; 6 ``replay`` refused an unsafe plan (nothing sent); 7 a
-flight was aborted (every flying drone landed first); 8 cflib is missing
-(``pip install 'cosim[hw]'``); 130 interrupted by Ctrl-C and 143 by SIGTERM
-(the ``.part`` is kept, marked interrupted; a flight lands first).
+Exit codes (:class:`ExitCode`): 0 success; 1 the simulation failed or
+stopped on a non-finite state (the ``.part`` is kept, marked failed); 2 usage
+error; 3 invalid config (nothing written); 4 output problem (exists without
+--force, directory not creatable or not writable: found before simulating;
+a failed write during the run, e.g. disk full: the ``.part`` is kept); 5 not
+a usable result file (missing, directory, empty, not HDF5, truncated or
+damaged, foreign, other schema, incomplete, ``.part``); 6 ``replay`` refused
+an unsafe plan (nothing sent); 7 a flight was aborted (every flying drone
+landed first); 8 cflib is missing (``pip install 'cosim[hw]'``); 130
+interrupted by Ctrl-C and 143 by SIGTERM (the ``.part`` is kept, marked
+interrupted; a flight lands first).
 """
 
 from __future__ import annotations

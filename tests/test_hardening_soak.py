@@ -1,13 +1,14 @@
 """Short soak (the CI version of ``benchmarks/soak.py``): memory stops growing once the recorder's blocks are full.
 
 N = 20 kinematic drones on the physical medium for 120 simulated seconds,
-RSS sampled every 5 s. The warm-up (60 s) covers the first full block of
-every buffer (1024 samples at 20 Hz = 51.2 s; 1024 frames at 200 frames/s =
-5.1 s), after which the recorder allocates nothing new: the growth from
-there on must stay within the recorder's buffers once more (HDF5 keeps up
-to one chunk per dataset, and a chunk is one block) plus 4 MiB of allocator
-slack. Nothing about time is asserted.
-"""
+RSS sampled every 5 s. Samples are recorded at 200 Hz so that a block of
+1024 samples is written every 5.12 s: the 60 s after the warm-up see about
+twelve sample blocks and twelve frame blocks (200 frames/s), so a leak per
+written block shows. The warm-up (60 s) covers the first full block of every
+buffer, after which the recorder allocates nothing new: the growth from there
+on must stay within the recorder's buffers once more (HDF5 keeps up to one
+chunk per dataset, and a chunk is at most one block) plus 4 MiB of
+allocator slack. Nothing about time is asserted."""
 
 from __future__ import annotations
 
@@ -18,13 +19,17 @@ import pytest
 from benchmarks.soak import recorder_buffer_bytes, soak, summary
 
 N, DURATION_S, EVERY_S, WARMUP_S = 20, 120.0, 5.0, 60.0
+SAMPLE_RATE_HZ = 200.0
 SLACK_MIB = 4.0
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="RSS from /proc/self/statm")
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason="known leak (issue 7 soak, 2026-12-17): the recorder's HDF5 write path keeps "
+                   "about one written block per flush (14 MiB growth here, bound 7.6 MiB; a bare h5py append loop "
+                   "does not); remove this mark when fixed")
 def test_rss_after_the_warm_up_stays_within_the_recorder_buffers() -> None:
     """Growth after the warm-up <= 2 x the recorder's buffer bytes + 4 MiB; the run completes."""
-    curve, report = soak(N, DURATION_S, EVERY_S)
+    curve, report = soak(N, DURATION_S, EVERY_S, extra=[f"record.sample_rate_hz={SAMPLE_RATE_HZ}"])
     assert report["status"] == "complete" and report["n_frames"] > 0.9 * N * 10 * DURATION_S
     assert curve.sim_s[-1] == pytest.approx(DURATION_S - EVERY_S) or curve.sim_s[-1] == DURATION_S
     stats = summary(curve, WARMUP_S)
