@@ -39,9 +39,15 @@ KERNEL = "cosim-studies"
 # The tiny version of each study the notebook reads: axis -> the values kept.
 TINY: dict[str, dict[str, list[Any]]] = {
     "aloha_vs_n": {"formation.count": [5]},
+    "aloha_periodic_random": {"formation.count": [5]},
     "data_rate": {"radio.data_rate": ["250K"], "formation.count": [5]},
     "desync_convergence": {"formation.count": [4, 6], "firmware.desync_alpha": [1.0]},
     "loss": {"radio.loss_probability": [0.0, 0.5]},
+    "capture": {"radio.capture_threshold_db": [60.0, 3.0], "formation.count": [5]},
+    "desync_dither": {"formation.count": [5]},
+    "clock_drift": {"oscillator.clock_drift_ppm": [0.0, 100.0], "formation.count": [5]},
+    "hidden_terminals": {"formation.box_m": [[50.0, 50.0]]},
+    "bursty_loss": {},
 }
 TINY_DURATION_S = 2.0
 
@@ -131,12 +137,14 @@ def tiny_sweep(name: str, where: Path) -> Path:
     """The shipped sweep ``name`` with the kept axis values, 2 replicates and short runs."""
     spec = tomllib.loads((SWEEPS / f"{name}.toml").read_text(encoding="utf-8"))
     grid = {key: TINY[name].get(key, values[:1] if key != "firmware.tx_schedule" else values)
-            for key, values in spec["grid"].items()}
+            for key, values in spec.get("grid", {}).items()}
     fixed = {**spec.get("set", {}), "duration_s": TINY_DURATION_S, "takeoff.landing_s": 0.0}
     lines = [f"base = {json.dumps(str((SWEEPS / spec['base']).resolve()))}", f"name = {json.dumps(name)}",
              f"seed = {spec['seed']}", "replicates = 2", f"tail_s = {min(spec.get('tail_s', 1.0), 1.0)}", "[set]"]
     lines += [f"{json.dumps(k)} = {toml_value(v)}" for k, v in fixed.items()]
     lines += ["[grid]", *(f"{json.dumps(k)} = {toml_value(v)}" for k, v in grid.items())]
+    for group in spec.get("zip", []):  # the first point of each zipped group
+        lines += ["[[zip]]", *(f"{json.dumps(k)} = {toml_value(v[:1])}" for k, v in group.items())]
     path = where / f"{name}.toml"
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return path
@@ -146,7 +154,7 @@ def tiny_sweep(name: str, where: Path) -> Path:
 def test_each_study_varies_what_its_notebook_section_reads(name: str) -> None:
     sweep = load_sweep(SWEEPS / f"{name}.toml")
     assert set(TINY[name]) <= set(sweep.spec.axis_keys())
-    assert name == "loss" or sweep.spec.tail_s is not None  # converging schedules are judged in the tail
+    assert name in ("loss", "bursty_loss", "capture", "aloha_periodic_random") or sweep.spec.tail_s is not None  # judged in the tail
 
 
 def test_notebook_is_stored_thin_and_without_outputs() -> None:
@@ -188,8 +196,9 @@ def test_notebook_runs_on_tiny_sweeps_and_writes_its_figures(tiny_results: Path,
         NotebookClient(nb, timeout=180, kernel_name=KERNEL,
                        resources={"metadata": {"path": str(NOTEBOOK.parent)}}).execute()
     written = sorted(p.name for p in figures.glob("*.png"))
-    assert written == [f"interference_studies_{s}.png" for s in ("aloha", "desync", "loss", "rate")]
+    assert written == [f"interference_studies_{s}.png" for s in ("aloha", "desync", "drift", "loss", "rate")]
     text = "".join(out.get("text", "") for cell in nb.cells if cell.cell_type == "code" for out in cell.outputs)
+    assert "no table" not in text, text  # every section ran on its table
     z = re.search(r"max \|z\| collided (\S+), delivered (\S+)", text)
     assert z is not None and all(np.isfinite(float(v)) for v in z.groups()), text[-2000:]
     assert table_runs(tiny_results / "aloha_vs_n") == 3 * 2
