@@ -31,8 +31,6 @@ ROOT = Path(__file__).resolve().parents[1]
 BASE_CONFIG = ROOT / "configs" / "n5_quincunx.toml"
 OUT = ROOT / "benchmarks" / "out"
 MIB = 2**20
-HDF5_CHUNK_CACHE_BYTES = 2**20
-"""h5py's default raw-data chunk cache per open dataset (rdcc_nbytes)."""
 
 
 def rss_bytes() -> int:
@@ -54,20 +52,6 @@ def recorder_buffer_bytes(recorder: Any) -> int:
     return int(sum(a.nbytes for a in arrays))
 
 
-def hdf5_cache_bound_bytes(recorder: Any) -> int:
-    """Upper bound of HDF5's raw-data chunk caches: one full cache per growing dataset."""
-    f = recorder._file
-    n = 0
-
-    def count(_name: str, obj: Any) -> None:
-        nonlocal n
-        if hasattr(obj, "maxshape") and obj.maxshape and obj.maxshape[0] is None:
-            n += 1
-
-    f.visititems(count)
-    return n * HDF5_CHUNK_CACHE_BYTES
-
-
 @dataclass
 class Curve:
     """RSS samples of one run against simulated and wall time."""
@@ -76,7 +60,6 @@ class Curve:
     wall_s: list[float] = field(default_factory=list)
     rss_mib: list[float] = field(default_factory=list)
     buffer_mib: float = 0.0
-    cache_bound_mib: float = 0.0
 
     def probe(self, t0: float, partial: Path | None = None) -> Any:
         """A ``call_every`` action that appends one sample (and rewrites ``partial``, if given)."""
@@ -110,7 +93,6 @@ def soak(n: int, duration_s: float, every_s: float, seed: int = 1, keep: Path | 
 
     def observe(model: Any, recorder: Any) -> None:
         curve.buffer_mib = recorder_buffer_bytes(recorder) / MIB
-        curve.cache_bound_mib = hdf5_cache_bound_bytes(recorder) / MIB
         model.call_every(every_s, curve.probe(t0, partial))
 
     with tempfile.TemporaryDirectory(prefix="cosim-soak-") as tmp:
@@ -161,7 +143,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "n": args.n, "duration_s": args.duration_s, "fidelity": "kinematic, physical medium",
         "cpu_s": cpu, "wall_s": curve.wall_s[-1], "peak_rss_mib_getrusage": resource.getrusage(
             resource.RUSAGE_SELF).ru_maxrss / 1024, "loadavg_before": load0, "loadavg_after": os.getloadavg(),
-        "recorder_buffers_mib": curve.buffer_mib, "hdf5_chunk_cache_bound_mib": curve.cache_bound_mib,
+        "recorder_buffers_mib": curve.buffer_mib,
         **stats, "report": report, "curve": asdict(curve),
     }
     (args.out / "soak.json").write_text(json.dumps(record, indent=1))
@@ -169,7 +151,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"N={args.n} {args.duration_s:g} sim-s: wall {record['wall_s']:.0f} s, CPU {cpu:.0f} s; RSS start "
           f"{stats['rss_start_mib']:.1f} MiB, peak {stats['rss_peak_mib']:.1f}, end {stats['rss_end_mib']:.1f}, "
           f"growth after {args.warmup_s:g} s warm-up {stats['growth_after_warmup_mib']:.1f} MiB "
-          f"(recorder buffers {curve.buffer_mib:.1f} MiB, HDF5 chunk-cache bound {curve.cache_bound_mib:.0f} MiB)")
+          f"(recorder buffers {curve.buffer_mib:.1f} MiB)")
     return 0
 
 

@@ -89,7 +89,9 @@ class Recorder:
         self._rows = flush_rows
         self._n = len(self._agent_ids)
         self._closed = False
-        self._file = h5py.File(self.part_path, "w", track_order=True)
+        # no raw-data chunk cache: every block is written once, and with the cache on HDF5's memory
+        # grew by about one written block per flush (issue 7 soak: +184 MiB over an hour at N = 50)
+        self._file = h5py.File(self.part_path, "w", track_order=True, rdcc_nbytes=0)
         try:
             h5.set_attrs(self._file, attrs)
             self._file.attrs["status"] = "running"

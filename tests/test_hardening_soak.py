@@ -6,9 +6,11 @@ RSS sampled every 5 s. Samples are recorded at 200 Hz so that a block of
 twelve sample blocks and twelve frame blocks (200 frames/s), so a leak per
 written block shows. The warm-up (60 s) covers the first full block of every
 buffer, after which the recorder allocates nothing new: the growth from there
-on must stay within the recorder's buffers once more (HDF5 keeps up to one
-chunk per dataset, and a chunk is at most one block) plus 4 MiB of
-allocator slack. Nothing about time is asserted."""
+on must stay within the recorder's buffers once more (for HDF5's and
+h5py's transient conversion and compression buffers, each at most a block)
+plus 4 MiB of allocator slack. With HDF5's raw-data chunk cache on, RSS grew
+by about one block per flush here (13.8 MiB against a 7.6 MiB bound), which
+is why the recorder turns it off. Nothing about time is asserted."""
 
 from __future__ import annotations
 
@@ -24,9 +26,6 @@ SLACK_MIB = 4.0
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="RSS from /proc/self/statm")
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason="known leak (issue 7 soak, 2026-12-17): the recorder's HDF5 write path keeps "
-                   "about one written block per flush (14 MiB growth here, bound 7.6 MiB; a bare h5py append loop "
-                   "does not); remove this mark when fixed")
 def test_rss_after_the_warm_up_stays_within_the_recorder_buffers() -> None:
     """Growth after the warm-up <= 2 x the recorder's buffer bytes + 4 MiB; the run completes."""
     curve, report = soak(N, DURATION_S, EVERY_S, extra=[f"record.sample_rate_hz={SAMPLE_RATE_HZ}"])
