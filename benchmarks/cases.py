@@ -132,17 +132,19 @@ def _capture_environments() -> list[Any]:
 
 
 def warm_kernels(cfg: Any) -> Record:
-    """Load (or compile) the numba kernels ``cfg`` uses with a 0.2 s world, timed on its own.
+    """Load (or compile) the numba kernels ``cfg`` uses with a short world, timed on its own.
 
-    A process pays this once (about 0.5 CPU-s from the on-disk cache); the
-    cases report it as ``kernel_load_cpu_s`` and keep it out of the timed run.
+    The short run goes 1 s past the take-off, so that the swarming kernels run
+    too. A process pays this once (about 0.5 CPU-s from the on-disk cache);
+    the cases report it as ``kernel_load_cpu_s`` and keep it out of the timed run.
     """
     from cosim.world import World
 
     if cfg.model.value != "drone":
         return {"kernel_load_cpu_s": 0.0}
-    short = cfg.model_copy(update={"duration_s": 0.2})
-    _, times = timed(lambda: World(short, 0).run(0.2))
+    warm_s = min(cfg.duration_s, cfg.takeoff.duration_s + 1.0)
+    short = cfg.model_copy(update={"duration_s": warm_s})
+    _, times = timed(lambda: World(short, 0).run(warm_s))
     return {"kernel_load_cpu_s": times["cpu_s"]}
 
 
