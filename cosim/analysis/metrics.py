@@ -67,7 +67,8 @@ def pairwise_distance_stats(position: FloatArray, present: BoolArray) -> dict[st
     count = pair_ok.sum(axis=1)
     none = count == 0
     safe_count = np.where(none, 1, count)
-    log_d = np.log(np.where(pair_ok, d, 1.0))
+    with np.errstate(divide="ignore"):  # two drones at one point: log 0 = -inf, so the GM is 0, as it should
+        log_d = np.log(np.where(pair_ok, d, 1.0))
     stats = {
         "am": np.where(pair_ok, d, 0.0).sum(axis=1) / safe_count,
         "gm": np.exp(log_d.sum(axis=1) / safe_count),

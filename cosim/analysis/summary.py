@@ -91,6 +91,9 @@ def _distance_summary(t: np.ndarray, ds: xr.Dataset, present: np.ndarray) -> dic
     if not window.any():
         return {}
     stats = pairwise_distance_stats(ds["position"].values[window], present[window])
+    if np.isnan(stats["am"]).all():  # never two drones flying at once: no pairwise distance to report
+        names = ("mean_distance_am_m", "mean_distance_gm_m", "distance_min_m", "distance_max_m")
+        return {"distance_window_s": WINDOW_S, **dict.fromkeys(names)}
     return {
         "distance_window_s": WINDOW_S,
         "mean_distance_am_m": _num(np.nanmean(stats["am"])),
