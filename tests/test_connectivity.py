@@ -114,3 +114,19 @@ def test_fractions_by_drone(radio: xr.Dataset, tmp_path: Path) -> None:
     xr.testing.assert_equal(by_drone(bare), ds)
     with pytest.raises(ValueError, match=r"need it"):
         by_drone(bare, 0.0, 1.0)
+
+
+def test_burst_losses_count_as_receptions_per_window_and_per_drone(tmp_path: Path) -> None:
+    """With Gilbert-Elliott loss on, the windowed and per-drone receptions equal the outcome matrix's."""
+    from tests.conftest import CONFIGS, run_cli
+
+    path = run_cli(CONFIGS / "smoke.toml", tmp_path, "radio.gilbert_elliott={mean_good_s = 0.2, mean_bad_s = 0.2}",
+                   duration=4.0)
+    radio = open_radio(path)
+    outcome = radio["outcome"].values
+    burst = int((outcome == Outcome.BURST_LOST).sum())
+    expected = int(np.isin(outcome, [int(o) for o in (Outcome.DELIVERED, Outcome.COLLIDED, Outcome.BELOW_SENSITIVITY,
+                                                       Outcome.LOST, Outcome.RECEIVER_BUSY, Outcome.BURST_LOST)]).sum())
+    assert burst > 0
+    assert int(by_window(radio, 1.0)["receptions"].sum()) == expected
+    assert int(by_drone(radio)["receptions_as_receiver"].sum()) == expected

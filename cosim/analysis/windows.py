@@ -1,9 +1,10 @@
 """Delivery and collision fractions of the frame log, per time window and per drone.
 
 A *reception* is a frame's outcome at an agent other than its sender whose
-radio was up (``delivered``, ``collided``, ``below_sensitivity``, ``lost`` or
-``receiver_busy``: the counts of :data:`cosim.analysis.summary.OUTCOME_COUNTS`),
-as in ``cosim summary``. Fractions are of receptions; NaN where there are none.
+radio was up and on its channel (``delivered``, ``collided``, ``below_sensitivity``,
+``lost``, ``receiver_busy`` or ``burst_lost``: :data:`RECEPTION_COUNTS`), as in
+``cosim summary``; files written before the fidelity medium have no
+``burst_lost``, which then counts 0. Fractions are of receptions; NaN where there are none.
 Frames are assigned to windows by their ``tx_start``.
 """
 
@@ -16,12 +17,14 @@ import xarray as xr
 from numpy.typing import NDArray
 
 from cosim.analysis.metrics import FloatArray
-from cosim.analysis.summary import OUTCOME_COUNTS
+from cosim.analysis.summary import FIDELITY_COUNTS, OUTCOME_COUNTS
 from cosim.radio.outcomes import N_OUTCOMES, Outcome
 
 IntArray = NDArray[np.int64]
-RECEPTION_CODES = tuple(Outcome[name.upper()] for name in OUTCOME_COUNTS)
-_DELIVERED, _COLLIDED = OUTCOME_COUNTS.index("delivered"), OUTCOME_COUNTS.index("collided")
+RECEPTION_COUNTS = OUTCOME_COUNTS + FIDELITY_COUNTS
+RECEPTION_CODES = tuple(Outcome[name.upper()] for name in RECEPTION_COUNTS)
+N_RECEPTION_COUNTS = len(RECEPTION_COUNTS)
+_DELIVERED, _COLLIDED = RECEPTION_COUNTS.index("delivered"), RECEPTION_COUNTS.index("collided")
 
 
 def window_edges(start_s: float, end_s: float, window_s: float) -> FloatArray:
@@ -53,13 +56,13 @@ def counts_by_window(tx_start: FloatArray, counts: IntArray, edges: FloatArray) 
     Parameters
     ----------
     tx_start : ndarray, shape (frames,), s.
-    counts : ndarray, shape (frames, 5), receptions per outcome in :data:`OUTCOME_COUNTS` order.
+    counts : ndarray, shape (frames, c), receptions per outcome in :data:`RECEPTION_COUNTS` order.
     edges : ndarray, shape (k + 1,), s.
 
     Returns
     -------
     frames : ndarray, shape (k,).
-    window_counts : ndarray, shape (k, 5).
+    window_counts : ndarray, shape (k, c).
     """
     idx = window_index(tx_start, edges)
     inside = idx >= 0
@@ -71,7 +74,7 @@ def counts_by_window(tx_start: FloatArray, counts: IntArray, edges: FloatArray) 
 
 
 def receiver_counts(outcome: NDArray[np.integer]) -> IntArray:
-    """Receptions per receiving agent and outcome, shape (agent, 5), from an outcome matrix (frames, agent)."""
+    """Receptions per receiving agent and outcome, shape (agent, c), from an outcome matrix (frames, agent)."""
     n = outcome.shape[1]
     flat = (outcome.astype(np.int64) + N_OUTCOMES * np.arange(n)).ravel()
     per_code = np.bincount(flat, minlength=n * N_OUTCOMES).reshape(n, N_OUTCOMES)
@@ -79,7 +82,7 @@ def receiver_counts(outcome: NDArray[np.integer]) -> IntArray:
 
 
 def fractions(counts: IntArray) -> tuple[FloatArray, FloatArray, IntArray]:
-    """Delivered and collided fractions of the receptions in ``counts`` (..., 5), and the receptions (...)."""
+    """Delivered and collided fractions of the receptions in ``counts`` (..., c), and the receptions (...)."""
     receptions = counts.sum(axis=-1)
     with np.errstate(invalid="ignore", divide="ignore"):
         scale = np.where(receptions > 0, 1.0 / receptions, np.nan)
@@ -87,8 +90,11 @@ def fractions(counts: IntArray) -> tuple[FloatArray, FloatArray, IntArray]:
 
 
 def frame_counts(radio: xr.Dataset) -> IntArray:
-    """The per-frame reception counts of a radio group, shape (frames, 5)."""
-    return np.column_stack([radio[f"n_{name}"].values.astype(np.int64) for name in OUTCOME_COUNTS]).reshape(-1, 5)
+    """The per-frame reception counts of a radio group, shape (frames, c), in :data:`RECEPTION_COUNTS` order."""
+    n_frames = radio.sizes.get("frame", 0)
+    columns = [radio[f"n_{name}"].values.astype(np.int64) if f"n_{name}" in radio else np.zeros(n_frames, np.int64)
+               for name in RECEPTION_COUNTS]
+    return np.column_stack(columns).reshape(-1, N_RECEPTION_COUNTS)
 
 
 def by_window(radio: xr.Dataset, window_s: float, start_s: float = 0.0, end_s: float | None = None) -> xr.Dataset:
@@ -124,13 +130,14 @@ def by_drone(radio: xr.Dataset, start_s: float = -math.inf, end_s: float = math.
     keep = (tx_start >= start_s) & (tx_start < end_s)
     sender = radio["sender"].values[keep].astype(np.int64)
     sent = np.bincount(sender, minlength=agents.size)
-    as_sender = np.zeros((agents.size, len(OUTCOME_COUNTS)), dtype=np.int64)
+    as_sender = np.zeros((agents.size, N_RECEPTION_COUNTS), dtype=np.int64)
     np.add.at(as_sender, sender, frame_counts(radio)[keep])
     if "outcome" in radio:
         as_receiver = receiver_counts(radio["outcome"].values[keep])
     elif keep.all():
-        codes = [int(c) for c in RECEPTION_CODES]
-        as_receiver = radio["agent_outcome_counts"].values[:, codes].astype(np.int64)
+        totals = radio["agent_outcome_counts"].values.astype(np.int64)  # older files have fewer codes
+        as_receiver = np.stack([totals[:, c] if c < totals.shape[1] else np.zeros(agents.size, np.int64)
+                                for c in map(int, RECEPTION_CODES)], axis=1)
     else:
         raise ValueError(f"no outcome matrix in this file: receiver fractions for [{start_s}, {end_s}) s need it")
     out: dict[str, tuple[str, NDArray[np.generic]]] = {"frames_sent": ("agent", sent)}
