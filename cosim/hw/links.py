@@ -94,6 +94,11 @@ class Link:
 
     def close(self) -> None:
         try:
+            # cflib closes the socket before it stops its 0.1 s ping thread, whose next send then
+            # fails and makes the thread join itself; stopping the pings first avoids that race
+            stats = getattr(self.cf, "link_statistics", None)
+            if stats is not None:
+                stats.stop()
             self.cf.close_link()
         except Exception as exc:  # best effort: the other links must close too
             logger.warning("%s: close_link failed: %s", self.name, exc)
