@@ -25,6 +25,11 @@ def jit(fn: F) -> F:
     return numba.njit(cache=True, nogil=True)(fn) if numba is not None else fn
 
 
+def code_name(compiled: bool) -> str:
+    """How a result file names the code that ran a model part (the attrs ``*_code``)."""
+    return "compiled (numba)" if compiled else "numpy"
+
+
 def use_compiled(requested: bool | None) -> bool:
     """Whether to run the compiled kernels: ``None`` means when numba is installed.
 

@@ -84,6 +84,16 @@ class InitialConditions:
     clock_drift_ppm: FloatArray
     joins: list[JoinSpec]
 
+    @property
+    def clock_rate(self) -> FloatArray:
+        """Each drone's clock rate against the nominal, shape (n,): see :func:`clock_rate`."""
+        return clock_rate(self.clock_drift_ppm)
+
+
+def clock_rate(drift_ppm: FloatArray) -> FloatArray:
+    """Clock rate against the nominal of crystals off by ``drift_ppm``: ``1 + drift 1e-6``."""
+    return 1.0 + 1e-6 * drift_ppm
+
 
 def initial_conditions(cfg: SimConfig, entropy: int) -> InitialConditions:
     """Draw the start of a run from the config and the named streams."""
@@ -105,8 +115,8 @@ def initial_conditions(cfg: SimConfig, entropy: int) -> InitialConditions:
         period *= 1.0 + stream(entropy, "scenario.tx_period").uniform(-spread, spread, n)
     # One oscillator clocks both phases, so its error scales theta's rate and the TX period alike.
     drift = stream(entropy, "scenario.clock_drift").normal(0.0, osc.clock_drift_ppm, n)
-    rate = 1.0 + 1e-6 * drift
     joins = _draw_joins(cfg, ids, stream(entropy, "scenario.join"))
+    rate = clock_rate(drift)
     return InitialConditions(position, theta, psi, frequency * rate, period / rate, drift, joins)
 
 

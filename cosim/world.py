@@ -89,7 +89,7 @@ class World:
             return KinematicDynamics(self.cfg.dynamics, self.state, self.compiled)
         from cosim.dynamics.quadrotor import QuadrotorDynamics
 
-        return QuadrotorDynamics(self.cfg.dynamics, self.state, self.entropy, self._on_crash)
+        return QuadrotorDynamics(self.cfg.dynamics, self.state, self.entropy, self._on_crash, self.compiled)
 
     def _on_crash(self, agent: int, cause: str) -> None:
         """The dynamics found ``agent`` crashed: it stops, and the event is recorded."""
@@ -152,14 +152,11 @@ class World:
             "estimator": cfg.estimator.model.value,
             "tx_period_s": self.initial.tx_period_s, "natural_frequency_hz": self.initial.frequency_hz,
             "clock_drift_ppm": self.initial.clock_drift_ppm,
-            "firmware_code": "compiled (numba)" if self.firmware.compiled else "numpy",
         }
-        if isinstance(self.dynamics, KinematicDynamics):
-            attrs["kinematic_step_code"] = "compiled (numba)" if self.dynamics.compiled else "numpy"
         if cfg.takeoff.landing_s > 0:  # replay flies up to here and lands the drones itself
             attrs["landing_start_s"] = cfg.duration_s - min(cfg.takeoff.landing_s, cfg.duration_s)
-        for part in (self.dynamics, self.estimator, self.medium):
-            if hasattr(part, "attrs"):  # parameter sets of the flight model and filter; radio channels
+        for part in (self.firmware, self.dynamics, self.estimator, self.medium):
+            if hasattr(part, "attrs"):  # which code ran; flight model and filter parameters; radio channels
                 attrs.update(part.attrs())
         return attrs
 
@@ -235,8 +232,7 @@ class World:
         else:
             assert event.frequency_hz is not None
             # the same crystal times the new frequency: its drift applies to it too
-            drift = 1.0 + float(self.initial.clock_drift_ppm[i]) * 1e-6
-            self.firmware.set_frequency(i, event.frequency_hz * drift)
+            self.firmware.set_frequency(i, event.frequency_hz * float(self.initial.clock_rate[i]))
             detail = f"frequency_hz={event.frequency_hz}"
         for sink in self._event_sinks:
             sink(self.env.now, i, event.kind.value, detail)

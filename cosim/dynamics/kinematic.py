@@ -12,7 +12,7 @@ from numpy.typing import NDArray
 
 from cosim.config.models import DynamicsConfig, FailMode
 from cosim.dynamics import PositionEstimate
-from cosim.jit import jit, use_compiled
+from cosim.jit import code_name, jit, use_compiled
 from cosim.state import FloatArray, Status, SwarmState
 
 
@@ -96,6 +96,10 @@ class KinematicDynamics:
         self._status_seen = -1
         self._flying = np.zeros(state.n_agents, dtype=bool)
         self._all_flying = False
+
+    def attrs(self) -> dict[str, str]:
+        """Which code stepped the swarm (the two agree bit for bit here, to rounding elsewhere)."""
+        return {"kinematic_step_code": code_name(self.compiled)}
 
     def fail(self, agent: int, mode: FailMode) -> None:
         """Agent ``agent`` has failed: from now on it lands or falls."""

@@ -37,7 +37,7 @@ from cosim.dynamics.rigid_body import (
     LAYOUT, N_FEATURES, Airframe, attitude_features, euler_angles, euler_zyx, gyroscopic_acceleration,
     level_with_yaw, plant_tick_matrix, rotate_by_increment, thrust_delta_v, thrust_maps,
 )
-from cosim.jit import use_compiled
+from cosim.jit import code_name, use_compiled
 from cosim.recorder import Variable
 from cosim.state import FloatArray, Status, SwarmState
 
@@ -414,7 +414,7 @@ class QuadrotorDynamics:
                 "increment; velocity by the first-order tilted thrust impulse; trapezoidal position"
             ),
             "quadrotor_tick_s": self.tick_s,
-            "quadrotor_step_code": "compiled (numba)" if self.compiled else "numpy",
+            "quadrotor_step_code": code_name(self.compiled),
             "quadrotor_hover_thrust_per_motor_n": self.airframe.hover_thrust_per_motor,
             "quadrotor_collision_distance_m": 2.0 * cfg.quadrotor.rotor_radius_m,
         }

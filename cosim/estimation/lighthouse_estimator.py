@@ -39,7 +39,7 @@ from cosim.estimation.lighthouse import (_GATE_ACCEPT, _GATE_WINDOW, GATE_UNIT_S
                                          MIN_Q_DENOMINATOR, TAN_TILTS, BaseStation, deck_sensors, faces_deck,
                                          gate_batch, in_field_of_view, occluded, perturbed, sensor_positions,
                                          sweep_angles, to_rotor_frame)
-from cosim.jit import use_compiled
+from cosim.jit import code_name, use_compiled
 from cosim.recorder import Variable
 from cosim.rng import stream
 from cosim.state import FloatArray, Status, SwarmState
@@ -138,7 +138,7 @@ class LighthouseEstimator:
 
     def attrs(self) -> dict[str, str]:
         """Which code ran the filter (the two agree to rounding, so runs differ after chaos amplifies it)."""
-        return {"estimator_tick_code": "compiled (numba)" if self.compiled else "numpy"}
+        return {"estimator_tick_code": code_name(self.compiled)}
 
     def record(self) -> dict[str, np.ndarray]:
         """Current values of :meth:`recorded_variables`; restarts the innovation statistics."""

@@ -41,7 +41,7 @@ from cosim.firmware import kernels
 from cosim.firmware.coupling import TWO_PI, desync_shift, swarm_displacement, wrap_phase
 from cosim.firmware.payload import Pulse, decode_pulse, encode_pulse
 from cosim.firmware.smoothing import DisplacementSmoother
-from cosim.jit import use_compiled
+from cosim.jit import code_name, use_compiled
 from cosim.radio.medium import Frame
 from cosim.radio.outcomes import Outcome
 from cosim.rng import stream
@@ -117,6 +117,10 @@ class SwarmFirmware:
         self.prev_heard = np.full(n, -np.inf)
         self.awaiting_next = np.zeros(n, dtype=bool)
         self.slot_s = self.tx_period.copy()
+
+    def attrs(self) -> dict[str, str]:
+        """Which code handled the pulses (compiled kernels or the NumPy reference)."""
+        return {"firmware_code": code_name(self.compiled)}
 
     # -- life cycle --------------------------------------------------------------
 
