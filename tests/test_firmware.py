@@ -24,15 +24,19 @@ from tests.conftest import CONFIGS
 
 
 def test_pulse_layout_round_trips_and_sets_the_airtime_size() -> None:
-    """18 bytes; the phase survives 16-bit quantisation within half an LSB; positions as float32."""
-    payload = encode_pulse(7, 70000, 7.0, 1.25, -2.5, 0.75)
+    """18 bytes; the phase survives 16-bit quantisation within half an LSB; positions as float32; padding."""
+    payload = encode_pulse(7, 3, 7.0, 1.25, -2.5, 0.75)
     assert len(payload) == PULSE_BYTES == 18
     pulse = decode_pulse(payload)
-    assert (pulse.sender, pulse.seq) == (7, 70000 % 65536)
+    assert (pulse.sender, pulse.pred) == (7, 3)
     assert abs(pulse.theta_rad - (7.0 - 2 * math.pi)) <= math.pi / 65536
     assert (pulse.x_m, pulse.y_m, pulse.z_m) == (1.25, -2.5, 0.75)
-    with pytest.raises(ValueError, match="18 bytes, got 17"):
+    padded = encode_pulse(7, 3, 7.0, 1.25, -2.5, 0.75, size=60)
+    assert len(padded) == 60 and padded[:18] == payload and decode_pulse(padded) == pulse
+    with pytest.raises(ValueError, match="18 to 60 bytes, got 17"):
         decode_pulse(payload[:-1])
+    with pytest.raises(ValueError, match="got size 61"):
+        encode_pulse(7, 3, 0.0, 0.0, 0.0, 0.0, size=61)
     with pytest.raises(ValueError, match="got 70000"):
         encode_pulse(70000, 0, 0.0, 0.0, 0.0, 0.0)
 
@@ -177,21 +181,30 @@ def _newcomer_drag(world: World, join_s: float, newcomer: int) -> float:
     return float(np.angle(np.exp(1j * (meeting - swarm))) / gap)
 
 
+def _drag(k: float, coupling_from: str, seed: int) -> float:
+    cfg = load_config(CONFIGS / "paper" / "sync_k_0_25.toml",
+                      [f"oscillator.coupling_k={k}", f"oscillator.coupling_from={coupling_from}"]).config
+    world = World(cfg, seed)
+    return _newcomer_drag(world, 20.0, world.ids.index("cf6"))
+
+
 @pytest.mark.parametrize("seed", [1, 3])
 def test_a_newcomer_deaf_while_taking_off_drags_the_swarm_at_strong_coupling(seed: int) -> None:
     """coupling_from = swarming: the newcomer beacons through its 2 s take-off but does not listen, so
     the incumbents close tan(gap / 2) ~ exp(-r K T) before it answers; at K = 0.25 they go nearly all
-    the way (the paper's Fig. 4), at K = 0.05 much less; coupling from switch-on meets at the mean."""
-    def drag(k: float, coupling_from: str) -> float:
-        cfg = load_config(CONFIGS / "paper" / "sync_k_0_25.toml",
-                          [f"oscillator.coupling_k={k}", f"oscillator.coupling_from={coupling_from}"]).config
-        world = World(cfg, seed)
-        return _newcomer_drag(world, 20.0, world.ids.index("cf6"))
-
-    deaf_strong, deaf_weak = drag(0.25, "swarming"), drag(0.05, "swarming")
+    the way (the paper's Fig. 4), at K = 0.05 much less."""
+    deaf_strong, deaf_weak = _drag(0.25, "swarming", seed), _drag(0.05, "swarming", seed)
     assert deaf_strong > 0.9
     assert deaf_weak < deaf_strong - 0.2
-    assert drag(0.25, "switch_on") == pytest.approx(1 / 6, abs=0.06)
+
+
+def test_a_newcomer_that_listens_from_switch_on_meets_the_swarm_at_the_mean() -> None:
+    """coupling_from = switch_on: all six pull on each other alike, so they meet near the mean (1/6 of
+    the gap). Which pulse comes first within a round shifts a single run by up to ~0.08 (the sine
+    rule at K = 0.25 does not commute), so the mean over six seeds is held to 1/6."""
+    drags = [_drag(0.25, "switch_on", seed) for seed in range(1, 7)]
+    assert float(np.mean(drags)) == pytest.approx(1 / 6, abs=0.03)
+    assert max(drags) < 0.5  # no run is dragged to the newcomer
 
 
 def test_coupling_from_swarming_leaves_phases_free_during_the_take_off() -> None:

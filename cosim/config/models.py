@@ -17,6 +17,7 @@ from cosim.config.base import AgentId, Cfg, Lax, NonNegFloat, PositiveFloat, Pro
 from cosim.config.estimation import LighthouseConfig
 from cosim.config.flight import ControllerConfig, DisturbanceConfig, QuadrotorConfig
 from cosim.config.reference_models import PulseCoupledConfig, SwarmalatorConfig
+from cosim.firmware.payload import MAX_PULSE_BYTES, PULSE_BYTES
 
 SCHEMA_VERSION = 1
 
@@ -35,6 +36,18 @@ class TxSchedule(StrEnum):
     PRIMARY_PHASE = "primary_phase"
     PERIODIC_RANDOM = "periodic_random"
     DUAL_PHASE = "dual_phase"
+
+
+class DesyncRule(StrEnum):
+    """How ``dual_phase`` desynchronises the hidden phase (see :mod:`cosim.firmware.slotted`).
+
+    ``midpoint``: DESYNC (Degesys et al. 2007) with a random post-fire delay.
+    ``slotted``: a self-organised slot grid with implicit acknowledgements and
+    re-slotting; collision-free up to the TDMA limit in one collision domain.
+    """
+
+    MIDPOINT = "midpoint"
+    SLOTTED = "slotted"
 
 
 class Smoothing(StrEnum):
@@ -256,8 +269,15 @@ class FirmwareConfig(Cfg):
     # a drone cannot hand more than ~1500 frames/s to its radio (syslink, crazyflie.md §1)
     tx_rate_hz: Annotated[float, Field(gt=0, le=1500)] = 10.0
     tx_period_spread: Annotated[float, Field(ge=0, lt=1)] = 0.05
+    desync_rule: Lax[DesyncRule] = DesyncRule.SLOTTED
     desync_alpha: Annotated[float, Field(gt=0, le=1)] = 0.5
+    # midpoint rule: the post-fire delay U(0, f x slot)
     desync_dither_fraction: Annotated[float, Field(ge=0, le=0.5)] = 0.1
+    # slotted rule: unacknowledged rounds before a re-slot; periods after which an unheard sender is forgotten
+    desync_nack_rounds: Annotated[int, Field(ge=1, le=100)] = 3
+    desync_memory_periods: Annotated[float, Field(gt=0, le=1000)] = 5.0
+    # the pulse padded to this many P2P data bytes (None: its layout, cosim.firmware.payload)
+    payload_bytes: Annotated[int, Field(ge=PULSE_BYTES, le=MAX_PULSE_BYTES)] | None = None
     altitude_gain_per_s: PositiveFloat = 2.0
 
 

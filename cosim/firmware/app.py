@@ -14,16 +14,22 @@ Transmit schedules
 ------------------
 ``primary_phase``: send when theta wraps (synchronised drones then collide).
 ``periodic_random``: independent periods ``T (1 + U(-s, s))`` and random offsets: pure ALOHA.
-``dual_phase``: send when psi wraps; psi follows DESYNC (Degesys et al. 2007):
-on hearing the first pulse after its own, a drone moves its firing a fraction
-``desync_alpha`` towards the midpoint of the pulses heard just before and just
-after it. Two drones that fire together never hear each other (their frames
-collide everywhere, and each is deaf while sending), so DESYNC alone would keep
-them stuck together; after every firing a drone therefore delays its next one
-by a random ``U(0, f * slot)`` where ``slot`` is its last measured slot width.
-Coincident drones drift apart by the difference of their delays, start to
-hear each other and DESYNC separates them; once slots are even, the delay is
-a small fraction of the slot and never makes neighbours overlap.
+``dual_phase``: send when psi wraps; psi is desynchronised by ``firmware.desync_rule``:
+
+* ``slotted`` (:mod:`cosim.firmware.slotted`): a self-organised slot grid;
+  each pulse names the sender's predecessor, a drone that is not acknowledged
+  re-slots into a free slot, and acknowledged drones spread DESYNC-like.
+* ``midpoint``: DESYNC (Degesys et al. 2007): on hearing the first pulse after
+  its own, a drone moves its firing a fraction ``desync_alpha`` towards the
+  midpoint of the pulses heard just before and just after it. Two drones that
+  fire together never hear each other (their frames collide everywhere, and
+  each is deaf while sending), so DESYNC alone would keep them stuck together;
+  after every firing a drone therefore delays its next one by a random
+  ``U(0, f * slot)`` where ``slot`` is its last measured slot width. Coincident
+  drones drift apart by the difference of their delays, start to hear each
+  other and DESYNC separates them; once slots are even, the delay is a small
+  fraction of the slot and never makes neighbours overlap. Near the TDMA limit
+  it does not become collision-free (see the module docstring of ``slotted``).
 """
 
 from __future__ import annotations
@@ -35,13 +41,16 @@ import numpy as np
 import simpy
 from numpy.typing import NDArray
 
-from cosim.config.models import CouplingStart, SetpointMode, SimConfig, Smoothing, TxSchedule
+from cosim.analysis.theory import tdma_slots
+from cosim.config.models import CouplingStart, DesyncRule, SetpointMode, SimConfig, Smoothing, TxSchedule
 from cosim.dynamics.kinematic import limit_speed
 from cosim.firmware import kernels
 from cosim.firmware.coupling import TWO_PI, desync_shift, swarm_displacement, wrap_phase
-from cosim.firmware.payload import Pulse, decode_pulse, encode_pulse
+from cosim.firmware.payload import PULSE_BYTES, Pulse, decode_pulse, encode_pulse
+from cosim.firmware.slotted import NO_SENDER, SlottedDesync
 from cosim.firmware.smoothing import DisplacementSmoother
 from cosim.jit import code_name, use_compiled
+from cosim.radio.airtime import esb_airtime_s
 from cosim.radio.medium import Frame
 from cosim.radio.outcomes import Outcome
 from cosim.rng import stream
@@ -92,8 +101,9 @@ class SwarmFirmware:
         self.tx_period = np.full(n, 1.0 / cfg.firmware.tx_rate_hz)
         self.psi0, self.psi_t = np.zeros(n), np.zeros(n)
         self._token = np.zeros(n, dtype=np.int64)
-        self._seq = np.zeros(n, dtype=np.int64)
-        self._init_desync(n)
+        self.last_sender = np.full(n, NO_SENDER, dtype=np.int64)
+        self.payload_bytes = cfg.firmware.payload_bytes or PULSE_BYTES
+        self._init_desync(n, entropy)
         sw = cfg.swarming
         self.smoother = DisplacementSmoother(sw.smoothing, n, 2, sw.smoothing_alpha, sw.smoothing_window)
         self.velocity_xy = np.zeros((n, 2))
@@ -107,10 +117,18 @@ class SwarmFirmware:
         self._kz = cfg.firmware.altitude_gain_per_s
         self._command = np.zeros((n, 3))
         self.n_sent = 0
-        self._params, self._variants = _kernel_parameters(cfg)
+        self._params, self._variants = _kernel_parameters(cfg, self.slotted is not None)
         self._rearm = np.zeros(n, dtype=np.intp)
 
-    def _init_desync(self, n: int) -> None:
+    def _init_desync(self, n: int, entropy: int) -> None:
+        fw = self.cfg.firmware
+        self.slotted: SlottedDesync | None = None
+        if self._schedule == TxSchedule.DUAL_PHASE and fw.desync_rule == DesyncRule.SLOTTED:
+            radio = self.cfg.radio
+            slots = tdma_slots(1.0 / fw.tx_rate_hz, esb_airtime_s(self.payload_bytes, radio.data_rate), radio.ramp_up_s)
+            rngs = [stream(entropy, "firmware.reslot", i) for i in range(n)]
+            self.slotted = SlottedDesync(self.tx_period, slots, fw.desync_nack_rounds, fw.desync_memory_periods,
+                                         fw.desync_alpha, rngs)
         self.last_fire = np.full(n, -np.inf)
         self.prev_fire = np.full(n, -np.inf)
         self.last_heard = np.full(n, -np.inf)
@@ -119,8 +137,11 @@ class SwarmFirmware:
         self.slot_s = self.tx_period.copy()
 
     def attrs(self) -> dict[str, str]:
-        """Which code handled the pulses (compiled kernels or the NumPy reference)."""
-        return {"firmware_code": code_name(self.compiled)}
+        """Which code handled the pulses (compiled kernels or the NumPy reference), and the desync rule."""
+        attrs = {"firmware_code": code_name(self.compiled)}
+        if self._schedule == TxSchedule.DUAL_PHASE:
+            attrs["desync_rule"] = self.cfg.firmware.desync_rule.value
+        return attrs
 
     # -- life cycle --------------------------------------------------------------
 
@@ -135,6 +156,10 @@ class SwarmFirmware:
         self.last_heard[agent] = self.prev_heard[agent] = -np.inf
         self.awaiting_next[agent] = False
         self.slot_s[agent] = tx_period_s
+        self.last_sender[agent] = NO_SENDER
+        if self.slotted is not None:
+            first = t + (TWO_PI - psi_rad) / (TWO_PI / tx_period_s)
+            self.slotted.start(agent, t, first, tx_period_s)
         self.smoother.reset(np.array([agent]))
         self.velocity_xy[agent] = 0.0
         self.carrot_xy[agent] = self._position()[agent, :2]
@@ -214,7 +239,11 @@ class SwarmFirmware:
     def _arm(self, agent: int) -> None:
         """(Re)schedule drone ``agent``'s next transmission; older timers become stale."""
         self._token[agent] += 1
-        if self._schedule == TxSchedule.PRIMARY_PHASE:
+        if self.slotted is not None:
+            delay = self.slotted.next_fire[agent] - self.env.now
+            # psi reaches 2 pi at the next firing
+            self.psi0[agent], self.psi_t[agent] = TWO_PI - TWO_PI / self.tx_period[agent] * delay, self.env.now
+        elif self._schedule == TxSchedule.PRIMARY_PHASE:
             delay = (TWO_PI - self.theta0[agent]) / self.omega[agent] - (self.env.now - self.theta_t[agent])
         else:
             rate = TWO_PI / self.tx_period[agent]
@@ -229,6 +258,10 @@ class SwarmFirmware:
         if self._schedule == TxSchedule.PRIMARY_PHASE:
             self.theta0[agent] += self.omega[agent] * (t - self.theta_t[agent]) - TWO_PI
             self.theta_t[agent] = t
+        elif self.slotted is not None:
+            if not self.slotted.fire(agent, t):
+                self._arm(agent)
+                return
         else:
             self._fire_hidden(agent, t)
         self._send(agent, t)
@@ -258,8 +291,8 @@ class SwarmFirmware:
     def _send(self, agent: int, t: float) -> None:
         theta = self.theta0[agent] + self.omega[agent] * (t - self.theta_t[agent])
         x, y, z = self._position()[agent]
-        payload = encode_pulse(agent, int(self._seq[agent]), float(theta), float(x), float(y), float(z))
-        self._seq[agent] += 1
+        payload = encode_pulse(agent, int(self.last_sender[agent]), float(theta), float(x), float(y), float(z),
+                               self.payload_bytes)
         self.n_sent += 1
         self._transmit(agent, payload)
 
@@ -274,9 +307,17 @@ class SwarmFirmware:
         t = self.env.now
         # The frame's length fixes its ramp + airtime, so a receiver can date the send exactly.
         t_sent = frame.t_request
+        self.last_sender[idx] = pulse.sender
         if self.compiled:
             self._receive_compiled(idx, pulse, t, t_sent)
-            return
+        else:
+            self._receive_reference(idx, pulse, t, t_sent)
+        if self.slotted is not None:
+            for agent in self.slotted.hear(idx, pulse.sender, t_sent, pulse.pred, t):
+                self._arm(agent)
+
+    def _receive_reference(self, idx: NDArray[np.intp], pulse: Pulse, t: float, t_sent: float) -> None:
+        """:meth:`on_frame`'s maths in NumPy: phase coupling, swarming, the midpoint rule's bookkeeping."""
         omega = self.omega[idx]
         theta_i = self.theta0[idx] + omega * (t - self.theta_t[idx])
         dtheta = (pulse.theta_rad + omega * (t - t_sent)) - theta_i
@@ -286,7 +327,7 @@ class SwarmFirmware:
             new_theta = wrap_phase(new_theta)
         self.theta0[idx], self.theta_t[idx] = new_theta, t
         self._swarm(idx, dtheta, (pulse.x_m, pulse.y_m), pulse.sender, t)
-        if self._schedule == TxSchedule.DUAL_PHASE:
+        if self._schedule == TxSchedule.DUAL_PHASE and self.slotted is None:
             self._desync(idx, t_sent, t)
         elif self._schedule == TxSchedule.PRIMARY_PHASE:
             for agent in idx.tolist():
@@ -351,11 +392,12 @@ class SwarmFirmware:
 
 
 _SCHEDULE_CODE = {TxSchedule.PRIMARY_PHASE: 0, TxSchedule.PERIODIC_RANDOM: 1, TxSchedule.DUAL_PHASE: 2}
+_SLOTTED_CODE = 3  # dual_phase with the slotted rule: its bookkeeping is not in the kernel
 _SMOOTHING_CODE = {Smoothing.NONE: 0, Smoothing.EXPONENTIAL: 1, Smoothing.MOVING_AVERAGE: 2}
 _SETPOINT_CODE = {SetpointMode.VELOCITY: 0, SetpointMode.POSITION: 1, SetpointMode.POSITION_STEP: 2}
 
 
-def _kernel_parameters(cfg: SimConfig) -> tuple[FloatArray, NDArray[np.int64]]:
+def _kernel_parameters(cfg: SimConfig, slotted: bool) -> tuple[FloatArray, NDArray[np.int64]]:
     """The packed float parameters and model variants of :mod:`cosim.firmware.kernels`."""
     sw, fw = cfg.swarming, cfg.firmware
     p = np.zeros(kernels.N_FLOAT_PARAMS)
@@ -365,7 +407,8 @@ def _kernel_parameters(cfg: SimConfig) -> tuple[FloatArray, NDArray[np.int64]]:
     p[kernels.P_POSITION_STEP], p[kernels.P_MAX_LEAD] = sw.position_gain * sw.length_scale_m, sw.max_lead_m
     p[kernels.P_VELOCITY_STEP], p[kernels.P_MAX_SPEED] = sw.velocity_gain_per_s * sw.length_scale_m, sw.max_speed_m_s
     v = np.zeros(kernels.N_VARIANTS, dtype=np.int64)
-    v[kernels.V_SCHEDULE], v[kernels.V_SMOOTHING] = _SCHEDULE_CODE[fw.tx_schedule], _SMOOTHING_CODE[sw.smoothing]
+    v[kernels.V_SCHEDULE] = _SLOTTED_CODE if slotted else _SCHEDULE_CODE[fw.tx_schedule]
+    v[kernels.V_SMOOTHING] = _SMOOTHING_CODE[sw.smoothing]
     v[kernels.V_SETPOINT], v[kernels.V_WINDOW] = _SETPOINT_CODE[sw.setpoint], sw.smoothing_window
     v[kernels.V_COUPLE_WHEN_SWARMING] = cfg.oscillator.coupling_from == CouplingStart.SWARMING
     return p, v

@@ -26,7 +26,8 @@ TWO_PI = 2.0 * math.pi
 P_K, P_A, P_B_LENGTH, P_J, P_MIN_DISTANCE, P_ALPHA = 0, 1, 2, 3, 4, 5
 P_POSITION_STEP, P_MAX_LEAD, P_VELOCITY_STEP, P_MAX_SPEED, P_DESYNC_ALPHA = 6, 7, 8, 9, 10
 N_FLOAT_PARAMS = 11
-# variants: schedule (0 primary_phase, 1 periodic_random, 2 dual_phase), smoothing (0 none,
+# variants: schedule (0 primary_phase, 1 periodic_random, 2 dual_phase midpoint, 3 dual_phase slotted:
+# its bookkeeping is outside the kernel), smoothing (0 none,
 # 1 exponential, 2 moving average), setpoint (0 velocity, 1 position, 2 position_step), MA window,
 # phase rule applied only once swarming (1) or from switch-on (0)
 V_SCHEDULE, V_SMOOTHING, V_SETPOINT, V_WINDOW, V_COUPLE_WHEN_SWARMING = 0, 1, 2, 3, 4

@@ -7,12 +7,18 @@ part of the frame overhead counted by the airtime formula):
 offset type   field
 ====== ====== =====================================================
 0      u16    sender id (agent index)
-2      u16    sequence number (wraps at 65536)
+2      u16    predecessor: id of the last sender heard before this
+              pulse was sent (0xFFFF: none); the implicit
+              acknowledgement of the slotted desync rule
 4      u16    primary phase theta, quantised: theta = v * 2 pi / 65536
 6      f32    x position estimate, m
 10     f32    y position estimate, m
 14     f32    z position estimate, m
 ====== ====== =====================================================
+
+``firmware.payload_bytes`` pads the pulse with zero bytes up to that size
+(at most 60), so that the effect of the airtime can be studied; receivers
+read the first 18 bytes.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from typing import NamedTuple
 
 _LAYOUT = struct.Struct("<HHHfff")
 PULSE_BYTES = _LAYOUT.size
+MAX_PULSE_BYTES = 60  # the ESB P2P maximum
 _PHASE_LSB_RAD = 2.0 * math.pi / 65536.0
 
 
@@ -30,24 +37,27 @@ class Pulse(NamedTuple):
     """A decoded pulse."""
 
     sender: int
-    seq: int
+    pred: int
     theta_rad: float
     x_m: float
     y_m: float
     z_m: float
 
 
-def encode_pulse(sender: int, seq: int, theta_rad: float, x_m: float, y_m: float, z_m: float) -> bytes:
-    """Pack a pulse; theta is wrapped to [0, 2 pi) and quantised to 16 bits."""
-    if not 0 <= sender < 65536:
-        raise ValueError(f"sender id must fit in 16 bits, got {sender}")
+def encode_pulse(sender: int, pred: int, theta_rad: float, x_m: float, y_m: float, z_m: float,
+                 size: int = PULSE_BYTES) -> bytes:
+    """Pack a pulse into ``size`` bytes (zero padded); theta is wrapped to [0, 2 pi) and quantised to 16 bits."""
+    if not (0 <= sender < 65536 and 0 <= pred < 65536):
+        raise ValueError(f"sender and predecessor ids must fit in 16 bits, got {sender}, {pred}")
+    if not PULSE_BYTES <= size <= MAX_PULSE_BYTES:
+        raise ValueError(f"a pulse has {PULSE_BYTES} to {MAX_PULSE_BYTES} bytes, got size {size}")
     quantum = int(round((theta_rad % (2.0 * math.pi)) / _PHASE_LSB_RAD)) % 65536
-    return _LAYOUT.pack(sender, seq % 65536, quantum, x_m, y_m, z_m)
+    return _LAYOUT.pack(sender, pred, quantum, x_m, y_m, z_m).ljust(size, b"\0")
 
 
 def decode_pulse(payload: bytes) -> Pulse:
-    """Unpack a pulse; ValueError if the payload has the wrong size."""
-    if len(payload) != PULSE_BYTES:
-        raise ValueError(f"a pulse has {PULSE_BYTES} bytes, got {len(payload)}")
-    sender, seq, quantum, x, y, z = _LAYOUT.unpack(payload)
-    return Pulse(sender, seq, quantum * _PHASE_LSB_RAD, x, y, z)
+    """Unpack a pulse (its first 18 bytes); ValueError if the payload has a size no pulse has."""
+    if not PULSE_BYTES <= len(payload) <= MAX_PULSE_BYTES:
+        raise ValueError(f"a pulse has {PULSE_BYTES} to {MAX_PULSE_BYTES} bytes, got {len(payload)}")
+    sender, pred, quantum, x, y, z = _LAYOUT.unpack_from(payload)
+    return Pulse(sender, pred, quantum * _PHASE_LSB_RAD, x, y, z)
