@@ -64,14 +64,18 @@ def broadcast_case(n: int, fidelity: str, sim_s: float, seed: int) -> Record:
     from cosim.config.models import DataRate, RadioConfig
     from cosim.radio.airtime import esb_airtime_s
     from cosim.radio.channel import audible_range_m
+    from cosim import jit
+    from cosim.radio.compiled import CompiledMedium
     from cosim.radio.medium import IdealMedium, Medium, PhysicalMedium
     from cosim.radio.outcomes import Outcome
     from cosim.radio.reference import PerReceiverMedium
     from cosim.state import Status, SwarmState
 
     media: dict[str, Callable[..., Medium]] = {
-        "physical": PhysicalMedium, "reference": PerReceiverMedium, "ideal": IdealMedium}
+        "physical": CompiledMedium if jit.AVAILABLE else PhysicalMedium, "physical numpy": PhysicalMedium,
+        "reference": PerReceiverMedium, "ideal": IdealMedium}
     radio = RadioConfig(data_rate=DataRate(DATA_RATE))
+    kernel_load = warm_medium(media[fidelity], radio)
     build0 = time.perf_counter()
     rng = np.random.default_rng(seed)
     env = simpy.Environment()
@@ -96,15 +100,33 @@ def broadcast_case(n: int, fidelity: str, sim_s: float, seed: int) -> Record:
     frames = medium.n_frames
     return {
         "scenario": "broadcast", "N": n, "fidelity": fidelity, "engine": "cosim", "sim_s": sim_s, **times,
-        "setup_wall_s": setup, "kernel_events": next(env._eid), "events_counted": "scheduled",
+        "setup_wall_s": setup, "kernel_events": next(env._eid), "events_counted": "scheduled", **kernel_load,
         "frames": frames, "receptions_offered": frames * (n - 1),
         "delivered": int(counts[Outcome.DELIVERED]),
         "outcome_counts": {o.name.lower(): int(counts[o]) for o in Outcome},
-        "outcome_digest": digest.hexdigest(),
+        "outcome_digest": digest.hexdigest(), "medium_code": medium.attrs()["medium_code"],
         "data_rate": DATA_RATE, "airtime_s": esb_airtime_s(PAYLOAD_BYTES, radio.data_rate),
         "ramp_up_s": radio.ramp_up_s, "audible_range_m": audible_range_m(radio),
         "peak_rss_mib": peak_rss_mib(),
     }
+
+
+def warm_medium(kind: Callable[..., Any], radio: Any) -> Record:
+    """Load the medium's compiled kernels (two overlapping frames on a 2-drone medium), timed on its own."""
+    import numpy as np
+    import simpy
+
+    from cosim.state import Status, SwarmState
+
+    def two_frames() -> None:
+        env, state = simpy.Environment(), SwarmState.empty(2)
+        state.status[:] = Status.FLYING
+        medium = kind(env, radio, state, np.random.default_rng(0))
+        medium.transmit(0, b"")
+        medium.transmit(1, b"")
+        env.run()
+
+    return {"kernel_load_cpu_s": timed(two_frames)[1]["cpu_s"]}
 
 
 def _periodic(env: Any, first_s: float, period_s: float, action: Callable[[], object]) -> None:
@@ -209,7 +231,7 @@ def main() -> None:
     sub.add_parser("import")
     b = sub.add_parser("broadcast")
     b.add_argument("--n", type=int, required=True)
-    b.add_argument("--fidelity", choices=["physical", "reference", "ideal"], required=True)
+    b.add_argument("--fidelity", choices=["physical", "physical numpy", "reference", "ideal"], required=True)
     b.add_argument("--sim-s", type=float, required=True)
     b.add_argument("--seed", type=int, required=True)
     for name in ("pipeline", "world"):

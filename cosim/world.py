@@ -51,7 +51,7 @@ class World:
     """Builds and runs one simulation of ``cfg`` from root seed ``entropy``.
 
     ``compiled`` picks the compiled kernels (True) or the NumPy reference paths
-    (False) of the firmware, the kinematic dynamics and the Lighthouse EKF;
+    (False) of the firmware, the radio medium, the dynamics and the Lighthouse EKF;
     ``None``: the kernels when numba is installed. Both give the same numbers
     to rounding (tested).
     """
@@ -63,7 +63,7 @@ class World:
         self.state = SwarmState.empty(len(self.ids))
         self.initial: InitialConditions = initial_conditions(cfg, entropy)
         self.state.position[:] = self.initial.position
-        self.medium = make_medium(self.env, cfg.radio, self.state, stream(entropy, "radio.loss"))
+        self.medium = make_medium(self.env, cfg.radio, self.state, stream(entropy, "radio.loss"), compiled)
         self.estimator = self._make_estimator()
         self.estimator.attach(self.env)
         self.firmware = SwarmFirmware(

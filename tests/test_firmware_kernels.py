@@ -72,9 +72,9 @@ def test_compiled_needs_numba(monkeypatch: pytest.MonkeyPatch) -> None:
 
 @pytest.mark.parametrize("compiled", [False, True])
 def test_world_compiled_reaches_every_part(compiled: bool) -> None:
-    """World(compiled=...) sets the firmware, the flight model and the filter alike (recorded in the attrs)."""
+    """World(compiled=...) sets the firmware, the flight model, the filter and the medium alike (recorded in the attrs)."""
     cfg = load_config(CONFIGS / "n5_quincunx_quadrotor.toml", ["duration_s=0.1"]).config
     attrs = World(cfg, 1, compiled=compiled).attrs()
     codes = {key: value for key, value in attrs.items() if key.endswith("_code")}
-    assert set(codes) == {"firmware_code", "quadrotor_step_code", "estimator_tick_code"}
+    assert set(codes) == {"firmware_code", "quadrotor_step_code", "estimator_tick_code", "medium_code"}
     assert set(codes.values()) == {jit.code_name(compiled)}

@@ -100,12 +100,13 @@ def test_capture_hand_case() -> None:
 def test_make_medium_picks_the_fidelity_medium_only_when_asked() -> None:
     """Default options keep the plain physical medium (its speed); any option selects the fidelity one."""
     env, state, rng = simpy.Environment(), SwarmState.empty(3), np.random.default_rng(0)
-    assert type(make_medium(env, RadioConfig(), state, rng)) is PhysicalMedium
+    assert type(make_medium(env, RadioConfig(), state, rng, compiled=False)) is PhysicalMedium
     for update in ({"capture_threshold_db": 3.0}, {"shadowing_sigma_db": 4.0}, {"gilbert_elliott": GE},
                    {"n_channels": 2}):
         radio = RadioConfig().model_copy(update=update)
         assert needs_fidelity(radio)
-        assert type(make_medium(env, radio, state, rng)) is FidelityMedium
+        fidelity = make_medium(env, radio, state, rng)  # NumPy code only, whatever ``compiled`` asks
+        assert type(fidelity) is FidelityMedium and fidelity.attrs()["medium_code"] == "numpy"
         with pytest.raises(ValueError, match="no fidelity options"):
             PerReceiverMedium(env, radio, state, rng)
 

@@ -1,4 +1,4 @@
-"""Path loss, and the semantics of PhysicalMedium and IdealMedium on hand-built scenarios."""
+"""Path loss, and the semantics of PhysicalMedium, CompiledMedium and IdealMedium on hand-built scenarios."""
 
 from __future__ import annotations
 
@@ -16,6 +16,8 @@ from simpy.events import NORMAL, EventPriority
 from cosim.config.models import DataRate, MediumKind, RadioConfig
 from cosim.radio.airtime import frame_times
 from cosim.radio.channel import audible, audible_range_m, path_loss_db, received_power_dbm
+from cosim import jit
+from cosim.radio.compiled import CompiledMedium
 from cosim.radio.medium import Frame, IdealMedium, PhysicalMedium, make_medium
 from cosim.radio.outcomes import Outcome
 from cosim.state import Status, SwarmState
@@ -24,6 +26,14 @@ D, C, B, L, BUSY, DOWN, S = (int(o) for o in list(Outcome)[:7])  # DELIVERED ...
 assert (D, C, B, L, BUSY, DOWN, S) == (0, 1, 2, 3, 4, 5, 6)
 
 NEAR = [[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [0.0, 1.0, 1.0], [1.0, 1.0, 1.0]]
+PHYSICAL = [PhysicalMedium, CompiledMedium] if jit.AVAILABLE else [PhysicalMedium]
+"""The physical medium's NumPy reference and, with numba, its compiled twin: every hand case runs on both."""
+
+
+@pytest.fixture(params=PHYSICAL, ids=lambda kind: kind.__name__)
+def physical(request: pytest.FixtureRequest) -> type:
+    """Each physical medium implementation in turn."""
+    return request.param  # type: ignore[no-any-return]
 
 
 class Harness:
@@ -103,10 +113,10 @@ def test_audible_range_is_the_sensitivity_boundary() -> None:
 # --- collisions and half duplex ---------------------------------------------------------
 
 
-def test_overlap_by_one_nanosecond_collides() -> None:
+def test_overlap_by_one_nanosecond_collides(physical: type) -> None:
     """A frame starting 1 ns before the previous one ends collides with it at a third agent."""
     radio = RadioConfig(ramp_up_s=0.0)
-    h = Harness(NEAR[:3], radio)
+    h = Harness(NEAR[:3], radio, physical)
     _, t_end = frame_times(0.0, 30, radio)
     h.send_at(0.0, 0, 30)
     h.send_at(t_end - 1e-9, 1, 30)
@@ -114,10 +124,10 @@ def test_overlap_by_one_nanosecond_collides() -> None:
     assert out.tolist() == [[S, BUSY, C], [BUSY, S, C]]
 
 
-def test_back_to_back_frames_do_not_collide() -> None:
+def test_back_to_back_frames_do_not_collide(physical: type) -> None:
     """A frame starting exactly when the previous one ends is delivered, and so is the previous one."""
     radio = RadioConfig(ramp_up_s=0.0)
-    h = Harness(NEAR[:3], radio)
+    h = Harness(NEAR[:3], radio, physical)
     _, t_end = frame_times(0.0, 30, radio)
     h.send_at(0.0, 0, 30)
     h.send_at(t_end, 1, 30)
@@ -126,28 +136,28 @@ def test_back_to_back_frames_do_not_collide() -> None:
     assert out.tolist() == [[S, D, D], [D, S, D]]
 
 
-def test_deaf_interval_touching_a_frame_end_is_not_busy() -> None:
+def test_deaf_interval_touching_a_frame_end_is_not_busy(physical: type) -> None:
     """With a ramp, requesting exactly at another frame's end leaves that frame delivered."""
     radio = RadioConfig(ramp_up_s=130e-6)
-    h = Harness(NEAR[:3], radio)
+    h = Harness(NEAR[:3], radio, physical)
     _, t_end = frame_times(0.0, 12, radio)
     h.send_at(0.0, 0, 12)
     h.send_at(t_end, 1, 12)
     assert h.outcomes().tolist() == [[S, D, D], [D, S, D]]
 
 
-def test_transmitting_receiver_is_busy() -> None:
+def test_transmitting_receiver_is_busy(physical: type) -> None:
     """Two overlapping frames: each sender is busy for the other's, a third agent sees collisions."""
-    h = Harness(NEAR[:3], RadioConfig(ramp_up_s=130e-6))
+    h = Harness(NEAR[:3], RadioConfig(ramp_up_s=130e-6), physical)
     h.send_at(0.0, 0, 30)
     h.send_at(50e-6, 1, 30)
     assert h.outcomes().tolist() == [[S, BUSY, C], [BUSY, S, C]]
 
 
-def test_ramp_up_alone_makes_receiver_busy() -> None:
+def test_ramp_up_alone_makes_receiver_busy(physical: type) -> None:
     """A drone ramping up during a frame's airtime misses it; nothing collides on air."""
     radio = RadioConfig(ramp_up_s=130e-6)
-    h = Harness(NEAR[:3], radio)
+    h = Harness(NEAR[:3], radio, physical)
     _, t_end = frame_times(0.0, 30, radio)
     h.send_at(0.0, 0, 30)
     h.send_at(t_end - 65e-6, 1, 30)  # ramp straddles the end; its own airtime starts after it
@@ -156,17 +166,17 @@ def test_ramp_up_alone_makes_receiver_busy() -> None:
     assert out.tolist() == [[S, BUSY, D], [D, S, D]]
 
 
-def test_ramp_before_airtime_makes_receiver_busy() -> None:
+def test_ramp_before_airtime_makes_receiver_busy(physical: type) -> None:
     """Requesting a frame just before another frame goes on air makes the requester miss it."""
-    h = Harness(NEAR[:3], RadioConfig(ramp_up_s=130e-6))
+    h = Harness(NEAR[:3], RadioConfig(ramp_up_s=130e-6), physical)
     h.send_at(0.0, 0, 0)  # on air [130, 174.5] us
     h.send_at(100e-6, 1, 0)  # deaf from 100 us, on air [230, 274.5] us
     assert h.outcomes().tolist() == [[S, BUSY, D], [D, S, D]]
 
 
-def test_same_instant_frames_collide_everywhere() -> None:
+def test_same_instant_frames_collide_everywhere(physical: type) -> None:
     """Three drones sending at once: every receiver is busy or collided."""
-    h = Harness(NEAR, RadioConfig())
+    h = Harness(NEAR, RadioConfig(), physical)
     for sender in (2, 0, 1):
         h.send_at(1e-3, sender, 10)
     out = h.outcomes()
@@ -177,18 +187,18 @@ def test_same_instant_frames_collide_everywhere() -> None:
 # --- sensitivity, status, loss --------------------------------------------------------------
 
 
-def test_below_sensitivity_far_away_and_inaudible_frames_do_not_collide() -> None:
+def test_below_sensitivity_far_away_and_inaudible_frames_do_not_collide(physical: type) -> None:
     """A far drone neither hears nor is heard, and its frame does not spoil near receptions."""
     far = [5000.0, 0.0, 1.0]
-    h = Harness([*NEAR[:3], far], RadioConfig())
+    h = Harness([*NEAR[:3], far], RadioConfig(), physical)
     h.send_at(0.0, 0, 20)
     h.send_at(10e-6, 3, 20)  # overlaps frame 0 on air, but inaudible near the origin
     assert h.outcomes().tolist() == [[S, D, D, BUSY], [BUSY, B, B, S]]  # busy outranks below-sensitivity
 
 
-def test_receiver_down_is_evaluated_at_the_end() -> None:
+def test_receiver_down_is_evaluated_at_the_end(physical: type) -> None:
     """Failing before the end gives RECEIVER_DOWN; failing and recovering before the end does not."""
-    h = Harness(NEAR, RadioConfig())
+    h = Harness(NEAR, RadioConfig(), physical)
     h.send_at(0.0, 0, 60)
     h.at(100e-6, lambda: h.state.status.__setitem__(1, Status.FAILED))
     h.at(100e-6, lambda: h.state.status.__setitem__(2, Status.ABSENT))
@@ -198,15 +208,15 @@ def test_receiver_down_is_evaluated_at_the_end() -> None:
     assert h.outcomes().tolist() == [[S, DOWN, D, D]]
 
 
-def test_down_sender_cannot_transmit() -> None:
+def test_down_sender_cannot_transmit(physical: type) -> None:
     """Transmitting from a failed or absent agent is a ValueError naming it."""
-    h = Harness(NEAR[:2], RadioConfig())
+    h = Harness(NEAR[:2], RadioConfig(), physical)
     h.state.status[1] = Status.FAILED
     with pytest.raises(ValueError, match="agent 1"):
         h.medium.transmit(1, b"x")
 
 
-@pytest.mark.parametrize("kind", [PhysicalMedium, IdealMedium])
+@pytest.mark.parametrize("kind", [*PHYSICAL, IdealMedium])
 def test_bad_transmit_arguments_rejected(kind: type) -> None:
     """Oversized payloads and bad sender indices raise ValueError with the bad value."""
     h = Harness(NEAR[:2], RadioConfig(), kind)
@@ -218,25 +228,25 @@ def test_bad_transmit_arguments_rejected(kind: type) -> None:
     assert h.medium.n_frames == 0
 
 
-def test_sender_index_may_be_numpy_int_and_payload_bytearray() -> None:
+def test_sender_index_may_be_numpy_int_and_payload_bytearray(physical: type) -> None:
     """numpy ints and bytes-like payloads are accepted and normalised."""
-    h = Harness(NEAR[:2], RadioConfig())
+    h = Harness(NEAR[:2], RadioConfig(), physical)
     frame = h.medium.transmit(np.int64(1), bytearray(b"ab"))
     assert type(frame.sender) is int and frame.payload == b"ab"
 
 
-def test_loss_probability_one_loses_every_audible_reception() -> None:
+def test_loss_probability_one_loses_every_audible_reception(physical: type) -> None:
     """With p = 1 every reception that would be delivered is LOST; other causes keep precedence."""
     far = [5000.0, 0.0, 1.0]
-    h = Harness([*NEAR[:3], far], RadioConfig(loss_probability=1.0))
+    h = Harness([*NEAR[:3], far], RadioConfig(loss_probability=1.0), physical)
     h.state.status[2] = Status.FAILED
     h.send_at(0.0, 0, 20)
     assert h.outcomes().tolist() == [[S, L, DOWN, B]]
 
 
-def test_loss_probability_half_is_roughly_half() -> None:
+def test_loss_probability_half_is_roughly_half(physical: type) -> None:
     """p = 0.5 over many separated frames loses about half the receptions."""
-    h = Harness(NEAR, RadioConfig(loss_probability=0.5))
+    h = Harness(NEAR, RadioConfig(loss_probability=0.5), physical)
     for k in range(500):
         h.send_at(k * 1e-2, k % 4, 8)
     out = h.outcomes()
@@ -245,12 +255,33 @@ def test_loss_probability_half_is_roughly_half() -> None:
     assert set(np.unique(out).tolist()) == {D, L, S}
 
 
+@pytest.mark.skipif(not jit.AVAILABLE, reason="needs numba")
+def test_more_frames_on_air_than_initial_slots() -> None:
+    """Two bursts of 40 frames within 50 us from 20 drones each (some receivers down at the end), then 40
+    frames 1 ms apart:
+    compiled equals NumPy past its 16 initial slots."""
+    positions = np.random.default_rng(11).uniform(0, 400, (40, 3)).tolist()  # some pairs beyond the 177 m range
+    burst = np.random.default_rng(12).uniform(0, 50e-6, 40)
+    runs = []
+    for kind in (PhysicalMedium, CompiledMedium):
+        h = Harness(positions, RadioConfig(loss_probability=0.3), kind)
+        for k in range(40):  # a burst from each half of the swarm, so that the other half listens
+            h.send_at(float(burst[k]), k // 2, k % 61)
+            h.send_at(0.01 + float(burst[k]), 20 + k // 2, (7 * k) % 61)
+            h.send_at(0.02 + 1e-3 * k, k, 8)
+        h.at(0.01006, lambda h=h: h.state.status.__setitem__(slice(0, 40, 3), Status.FAILED))
+        h.at(0.0195, lambda h=h: h.state.status.__setitem__(slice(None), Status.FLYING))
+        runs.append(h.outcomes())
+    np.testing.assert_array_equal(runs[1], runs[0])
+    assert {D, C, BUSY, B, L, DOWN} <= set(np.unique(runs[0]).tolist())
+
+
 # --- timing of the listeners and kernel events --------------------------------------------------
 
 
-def test_listeners_run_at_frame_end_in_end_time_order() -> None:
+def test_listeners_run_at_frame_end_in_end_time_order(physical: type) -> None:
     """Each listener call happens at env.now == t_end, sorted by end time, never earlier."""
-    h = Harness(NEAR, RadioConfig())
+    h = Harness(NEAR, RadioConfig(), physical)
     h.send_at(0.0, 0, 60)  # long frame, ends last
     h.send_at(1e-6, 1, 0)  # short frame sent later, ends first
     h.send_at(2e-3, 2, 5)
@@ -262,9 +293,9 @@ def test_listeners_run_at_frame_end_in_end_time_order() -> None:
     assert ends == sorted(ends)
 
 
-def test_listeners_called_in_subscription_order_with_fresh_arrays() -> None:
+def test_listeners_called_in_subscription_order_with_fresh_arrays(physical: type) -> None:
     """Several listeners see each frame in subscription order; arrays are new per frame."""
-    h = Harness(NEAR[:2], RadioConfig())
+    h = Harness(NEAR[:2], RadioConfig(), physical)
     calls: list[tuple[str, int, NDArray[np.int8]]] = []
     h.medium.subscribe(lambda f, o: calls.append(("a", f.index, o)))
     h.medium.subscribe(lambda f, o: calls.append(("b", f.index, o)))
@@ -287,11 +318,11 @@ def _equal_end_pair(radio: RadioConfig) -> tuple[float, int, float, int]:
     raise AssertionError("no exactly tied pair found")
 
 
-def test_tie_rule_equal_end_times_resolve_in_transmit_order() -> None:
+def test_tie_rule_equal_end_times_resolve_in_transmit_order(physical: type) -> None:
     """Frames ending at the same instant are reported in transmit() call order."""
     radio = RadioConfig(ramp_up_s=0.0, data_rate=DataRate.R1M)
     t_big, big, t_small, small = _equal_end_pair(radio)
-    h = Harness(NEAR, radio)
+    h = Harness(NEAR, radio, physical)
     h.send_at(t_big, 3, big)
     h.send_at(t_small, 1, small)
     h.send_at(2e-3, 2, 4)  # two at the same instant, called in the order 2 then 0
@@ -302,7 +333,7 @@ def test_tie_rule_equal_end_times_resolve_in_transmit_order() -> None:
     assert [f.sender for _, f, _ in h.log] == [3, 1, 2, 0]
 
 
-@pytest.mark.parametrize("kind", [PhysicalMedium, IdealMedium])
+@pytest.mark.parametrize("kind", [*PHYSICAL, IdealMedium])
 def test_exactly_two_kernel_events_per_transmission(kind: type) -> None:
     """The caller's event plus one end event: transmit() schedules exactly one event."""
     h = Harness(NEAR, RadioConfig(), kind)
@@ -327,9 +358,9 @@ def test_exactly_two_kernel_events_per_transmission(kind: type) -> None:
 # --- position cache, ideal medium, factory --------------------------------------------------------
 
 
-def test_moving_an_agent_updates_audibility_after_version_bump() -> None:
+def test_moving_an_agent_updates_audibility_after_version_bump(physical: type) -> None:
     """Rows are cached while state.version is unchanged and recomputed after it changes."""
-    h = Harness(NEAR[:3], RadioConfig())
+    h = Harness(NEAR[:3], RadioConfig(), physical)
     h.send_at(0.0, 0, 1)
     h.send_at(0.01, 0, 1)
 
@@ -341,7 +372,7 @@ def test_moving_an_agent_updates_audibility_after_version_bump() -> None:
     h.send_at(0.02, 0, 1)
     h.send_at(0.03, 2, 1)
     assert h.outcomes().tolist() == [[S, D, D], [S, D, D], [S, D, B], [B, B, S]]
-    assert h.medium.n_row_updates == 3
+    assert h.medium.n_row_updates == (3 if physical is PhysicalMedium else 4)  # the compiled medium never caches
 
 
 @settings(max_examples=60, deadline=None)
@@ -354,11 +385,16 @@ def test_medium_audibility_matches_channel(coords: list[tuple[int, int, int]], e
     """Every frame is BELOW_SENSITIVITY exactly where channel.audible and the dBm test say so."""
     radio = RadioConfig(path_loss_exponent=exponent, data_rate=rate)
     positions = [[float(c) for c in xyz] for xyz in coords]
-    h = Harness(positions, radio)
-    for k in range(len(positions)):
-        h.send_at(k * 0.01, k, 4)
-    out = h.outcomes()
+    runs = []
+    for kind in PHYSICAL:
+        h = Harness(positions, radio, kind)
+        for k in range(len(positions)):
+            h.send_at(k * 0.01, k, 4)
+        runs.append(h.outcomes())
+    out = runs[0]
     pos = np.array(positions)
+    for other in runs[1:]:
+        np.testing.assert_array_equal(other, out)
     for k in range(len(positions)):
         hears = audible(pos[k], pos, radio)
         by_power = received_power_dbm(pos[k], pos, radio) >= radio.effective_sensitivity_dbm
@@ -368,10 +404,10 @@ def test_medium_audibility_matches_channel(coords: list[tuple[int, int, int]], e
         np.testing.assert_array_equal(out[k], expect)
 
 
-def test_nothing_audible_when_the_link_budget_is_negative() -> None:
+def test_nothing_audible_when_the_link_budget_is_negative(physical: type) -> None:
     """If even P_tx - PL0 is below sensitivity, co-located agents do not hear each other."""
     radio = RadioConfig(tx_power_dbm=-40.0, sensitivity_dbm=-60.0)
-    h = Harness([[0.0, 0.0, 0.0]] * 3, radio)
+    h = Harness([[0.0, 0.0, 0.0]] * 3, radio, physical)
     h.send_at(0.0, 1, 0)
     assert h.outcomes().tolist() == [[B, S, B]]
 
@@ -390,7 +426,15 @@ def test_ideal_medium_is_instant_and_lossless() -> None:
 
 
 def test_make_medium_follows_config() -> None:
-    """make_medium picks the medium class from radio.medium."""
+    """make_medium picks the medium class from radio.medium and the compiled switch, and says which code ran."""
     env, state, rng = simpy.Environment(), SwarmState.empty(2), np.random.default_rng(0)
     assert isinstance(make_medium(env, RadioConfig(medium=MediumKind.IDEAL), state, rng), IdealMedium)
-    assert isinstance(make_medium(env, RadioConfig(), state, rng), PhysicalMedium)
+    numpy_medium = make_medium(env, RadioConfig(), state, rng, compiled=False)
+    assert type(numpy_medium) is PhysicalMedium and numpy_medium.attrs() == {"medium_code": "numpy"}
+    if jit.AVAILABLE:
+        for compiled in (None, True):
+            medium = make_medium(env, RadioConfig(), state, rng, compiled=compiled)
+            assert type(medium) is CompiledMedium and medium.attrs() == {"medium_code": "compiled (numba)"}
+    else:
+        with pytest.raises(ValueError, match="numba"):
+            make_medium(env, RadioConfig(), state, rng, compiled=True)

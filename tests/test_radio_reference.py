@@ -13,6 +13,8 @@ from numpy.typing import NDArray
 
 from cosim.config.models import DataRate, RadioConfig
 from cosim.radio.airtime import frame_times
+from cosim import jit
+from cosim.radio.compiled import CompiledMedium
 from cosim.radio.medium import Frame, PhysicalMedium
 from cosim.radio.outcomes import Outcome
 from cosim.radio.reference import PerReceiverMedium, overlaps, reference_outcomes
@@ -131,14 +133,21 @@ def scenarios(draw: st.DrawFn) -> Scenario:
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(sc=scenarios())
 def test_fast_per_receiver_and_reference_agree(sc: Scenario) -> None:
-    """PhysicalMedium, PerReceiverMedium and reference_outcomes give identical outcome matrices."""
+    """PhysicalMedium, CompiledMedium, PerReceiverMedium and reference_outcomes give identical outcome matrices."""
     fast = simulate(PhysicalMedium, sc)
     naive = simulate(PerReceiverMedium, sc)
     assert fast.frames == naive.frames
     expected = reference(sc, fast.frames)
     np.testing.assert_array_equal(fast.outcomes, expected)
     np.testing.assert_array_equal(naive.outcomes, expected)
-    for run in (fast, naive):
+    runs = [fast, naive]
+    if jit.AVAILABLE:  # the compiled twin: the same frames, reported in the same order, with the same outcomes
+        compiled = simulate(CompiledMedium, sc)
+        assert compiled.frames == fast.frames and compiled.report_order == fast.report_order
+        assert compiled.scheduled == fast.scheduled
+        np.testing.assert_array_equal(compiled.outcomes, expected)
+        runs.append(compiled)
+    for run in runs:
         assert run.late_reports == 0
         ends = [(run.frames[i].t_end, i) for i in run.report_order]
         assert ends == sorted(ends)  # end-time order, ties in transmit order
@@ -200,8 +209,8 @@ def test_per_receiver_medium_uses_two_events_per_receiver() -> None:
     sc = Scenario([[0.0, 0, 0]] * 5, RadioConfig(), [(k * 1e-3, k % 5, 10) for k in range(20)], [], 0)
     run = simulate(PerReceiverMedium, sc)
     assert run.scheduled == 20 + 20 * 2 * 4  # driver events + 2 (N - 1) per frame
-    fast = simulate(PhysicalMedium, sc)
-    assert fast.scheduled == 2 * 20
+    for kind in (PhysicalMedium, *([CompiledMedium] if jit.AVAILABLE else [])):
+        assert simulate(kind, sc).scheduled == 2 * 20
 
 
 def test_overlaps_is_strict() -> None:
@@ -215,7 +224,7 @@ def test_overlaps_is_strict() -> None:
 def test_lone_agent_gets_its_frames_reported() -> None:
     """With a single agent every medium still reports each frame (SENDER) and draws its loss vector."""
     sc = Scenario([[0.0, 0, 0]], RadioConfig(loss_probability=0.5), [(0.0, 0, 3), (1e-3, 0, 3)], [], 1)
-    for kind in (PhysicalMedium, PerReceiverMedium):
+    for kind in (PhysicalMedium, PerReceiverMedium, *([CompiledMedium] if jit.AVAILABLE else [])):
         run = simulate(kind, sc)
         assert run.outcomes.tolist() == [[S], [S]] and run.late_reports == 0
     np.testing.assert_array_equal(reference(sc, simulate(PhysicalMedium, sc).frames), [[S], [S]])

@@ -105,13 +105,13 @@ class FidelityMedium(PhysicalMedium):
         return self._n_captured
 
     def attrs(self) -> dict[str, Any]:
-        """Per-agent radio channel, for the result's root attributes."""
-        return {"radio_channel": self.channel.astype(np.int64)}
+        """Which code ran the medium and each agent's radio channel, for the result's root attributes."""
+        return {**super().attrs(), "radio_channel": self.channel.astype(np.int64)}
 
     def _row(self, sender: int) -> Row:
         """Rows of ``sender`` at this instant (cached per position version unless shadowing varies)."""
         state = self._state
-        if state.version != self._version or self._minus2x is None:
+        if state.version != self._version:
             self._new_positions(state.position)
         ch = self.channel
         if self._cull is None:
@@ -154,7 +154,7 @@ class FidelityMedium(PhysicalMedium):
         if self._capture is not None and rec.others is not None:
             self._resolve_capture(out, rec)
         if self._loss > 0.0:
-            _apply_loss(out, self._rng.random(self._n), self._loss)
+            _apply_loss(out, self._draws.next(), self._loss)
         if self._ge is not None and link.heard.size:
             lost = link.heard[self._ge.advance(rec.sender, link.heard, rec.t_end)]
             out[lost[out[lost] == _DELIVERED]] = _BURST

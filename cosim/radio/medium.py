@@ -1,4 +1,4 @@
-"""The shared P2P channel as SimPy shells over numpy work: two kernel events per frame.
+"""The shared P2P channel as SimPy shells over array work: two kernel events per frame.
 
 Model (no carrier sense, no ACK, every frame broadcast to every agent):
 
@@ -9,8 +9,10 @@ Model (no carrier sense, no ACK, every frame broadcast to every agent):
   airtime)`` (see :func:`cosim.radio.airtime.frame_times`). The sender is deaf
   during ``[t_request, t_end]``.
 * Audibility of a frame at each agent is fixed at transmit time from the
-  sender's and receivers' ``state.position``. Rows are cached per sender
-  while ``state.version`` is unchanged: whoever moves the agents must bump it.
+  sender's and receivers' ``state.position``: squared distance (written out
+  element-wise, :func:`cosim.radio.base.squared_distances`) at most the
+  squared audible range. Rows are cached per sender while ``state.version``
+  is unchanged: whoever moves the agents must bump it.
 * Outcome of frame ``f`` at agent ``r``, first match wins (see
   :class:`~cosim.radio.outcomes.Outcome`): SENDER; RECEIVER_DOWN if ``r``'s
   radio is not up when ``f``'s end event runs; RECEIVER_BUSY if a deaf
@@ -32,7 +34,8 @@ order.
 in ``transmit()`` call order: every end event is scheduled with the same
 priority, and SimPy processes equal-time, equal-priority events first in,
 first out. The loss draws (one ``rng.random(n_agents)`` per frame, only when
-``loss_probability > 0``) are therefore made in ``(t_end, index)`` order.
+``loss_probability > 0``; taken a block at a time, :class:`~cosim.radio.base.LossDraws`,
+which gives the same numbers) are therefore made in ``(t_end, index)`` order.
 Other events scheduled for exactly ``t_end`` (status changes, dynamics steps)
 run before or after the end event in the order they were scheduled; the
 RECEIVER_DOWN test sees the status as it is when the end event runs.
@@ -45,13 +48,16 @@ more) a sender's row is computed over the candidates of a k-d tree
 (:mod:`cosim.radio.culling`), the same arithmetic on fewer receivers: the
 outcomes are those of the unculled medium. The medium fidelity options
 (capture, shadowing, bursty loss, channels) live in :mod:`cosim.radio.fidelity`.
+
+**Code.** :class:`PhysicalMedium` is the NumPy reference;
+:class:`~cosim.radio.compiled.CompiledMedium` does the same per-frame work in
+two compiled calls and is what :func:`make_medium` picks when numba is
+installed (tested equal frame for frame, culling and loss included).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Protocol, cast
+from typing import cast
 
 import numpy as np
 import simpy
@@ -59,93 +65,36 @@ from numpy.typing import NDArray
 from simpy.events import Event, Timeout
 
 from cosim.config.models import MediumKind, RadioConfig
+from cosim.jit import use_compiled
 from cosim.radio.airtime import P2P_MAX_DATA_BYTES, deaf_durations_s
+from cosim.radio.base import (
+    BASE_BY_AUDIBLE,
+    BUSY,
+    DELIVERED,
+    DOWN_BY_STATUS,
+    FLYING,
+    LOST,
+    SENDER,
+    Frame,
+    FrameListener,
+    IdealMedium,
+    LossDraws,
+    Medium,
+    MediumBase,
+    OutcomeArray,
+    check_transmit,
+    squared_distances,
+)
 from cosim.radio.channel import audible_range_m, squared_audible_range_m2
 from cosim.radio.culling import Neighbours, use_culling
-from cosim.radio.outcomes import Outcome
-from cosim.state import FloatArray, Status, SwarmState
+from cosim.radio.links import squared_lengths
+from cosim.state import FloatArray, SwarmState
 
-OutcomeArray = NDArray[np.int8]
-
-
-@dataclass(slots=True)
-class Frame:
-    """One transmission. Treat as read-only (not frozen: that would cost 0.6 us per frame).
-
-    Attributes
-    ----------
-    index : 0, 1, 2, ... in ``transmit()`` call order.
-    sender : agent index of the sender.
-    t_request : ``env.now`` of the transmit call (TX ramp-up starts), s.
-    t_start : on-air start, ``t_request + ramp_up_s``, s.
-    t_end : on-air end, ``t_request + (ramp_up_s + airtime)``, s.
-    payload : the P2P data bytes (at most 60).
-    """
-
-    index: int
-    sender: int
-    t_request: float
-    t_start: float
-    t_end: float
-    payload: bytes
-
+__all__ = ["Frame", "FrameListener", "IdealMedium", "Medium", "MediumBase", "OutcomeArray", "PhysicalMedium",
+           "Row", "check_transmit", "make_medium"]
 
 Row = tuple[OutcomeArray, OutcomeArray, object]
 """A sender's cached rows: base outcome, COLLIDED marks where audible, and the fidelity medium's extra."""
-
-FrameListener = Callable[[Frame, OutcomeArray], None]
-"""Called once per frame at its end: ``(frame, outcomes)``, outcomes shape (n_agents,), int8 Outcome codes."""
-
-
-class Medium(Protocol):
-    """What the rest of the simulator needs from a radio medium."""
-
-    def subscribe(self, listener: FrameListener) -> None:
-        """Add a listener; listeners are called in subscription order."""
-
-    def transmit(self, sender: int, payload: bytes) -> Frame:
-        """Send ``payload`` from ``sender`` now."""
-
-    @property
-    def n_frames(self) -> int:
-        """Frames transmitted so far."""
-
-
-# Outcome codes are ordered by precedence except LOST (see outcomes.py), so
-# np.maximum merges every cause but loss; loss is applied last, where DELIVERED.
-assert Outcome.SENDER > Outcome.RECEIVER_DOWN > Outcome.RECEIVER_BUSY > Outcome.BELOW_SENSITIVITY
-assert Outcome.BELOW_SENSITIVITY > Outcome.COLLIDED > Outcome.DELIVERED
-_SENDER = np.int8(Outcome.SENDER)
-_BUSY = np.int8(Outcome.RECEIVER_BUSY)
-_LOST = np.int8(Outcome.LOST)
-_DELIVERED = np.int8(Outcome.DELIVERED)  # numpy compares an IntEnum 6x slower than an int8
-_FLYING = int(Status.FLYING)
-# Audible (1) or not (0) -> DELIVERED or BELOW_SENSITIVITY, the base outcome of a frame.
-_BASE_BY_AUDIBLE = np.array([Outcome.BELOW_SENSITIVITY, Outcome.DELIVERED], dtype=np.int8)
-# Status code -> RECEIVER_DOWN contribution: one take() per frame instead of compare + where.
-_DOWN_BY_STATUS = np.full(max(Status) + 1, Outcome.RECEIVER_DOWN, dtype=np.int8)
-_DOWN_BY_STATUS[Status.FLYING] = Outcome.DELIVERED
-
-
-def check_transmit(state: SwarmState, sender: int, payload: bytes) -> tuple[int, bytes]:
-    """Validate a transmit request eagerly; return it as ``(int sender, bytes payload)``.
-
-    Raises
-    ------
-    ValueError
-        If ``sender`` is not an agent index, its radio is not up, or the
-        payload exceeds 60 bytes.
-    """
-    if type(payload) is not bytes:
-        payload = bytes(payload)
-    if len(payload) > P2P_MAX_DATA_BYTES:
-        raise ValueError(f"payload of {len(payload)} bytes exceeds the P2P maximum of {P2P_MAX_DATA_BYTES}")
-    n_agents = state.status.shape[0]
-    if isinstance(sender, bool) or not isinstance(sender, (int, np.integer)) or not 0 <= sender < n_agents:
-        raise ValueError(f"sender must be an agent index in [0, {n_agents}), got {sender!r}")
-    if state.status[sender] != _FLYING:
-        raise ValueError(f"agent {sender} cannot transmit: its radio is not up (status {int(state.status[sender])})")
-    return int(sender), payload
 
 
 class _OnAir:
@@ -162,25 +111,6 @@ class _OnAir:
         self.acc: OutcomeArray | None = None  # BUSY / COLLIDED marks from overlaps, made on first need
         self.extra = extra  # what the fidelity medium knows of this frame's links (None here)
         self.others: list[_OnAir] | None = None  # frames on air with this one, kept only with ``extra``
-
-
-class MediumBase:
-    """What every medium shares: the kernel, the swarm state, the listeners and the frame count."""
-
-    def __init__(self, env: simpy.Environment, state: SwarmState) -> None:
-        self._env = env
-        self._state = state
-        self._listeners: list[FrameListener] = []
-        self._n_frames = 0
-
-    @property
-    def n_frames(self) -> int:
-        """Frames transmitted so far."""
-        return self._n_frames
-
-    def subscribe(self, listener: FrameListener) -> None:
-        """Add a listener; listeners are called in subscription order at every frame end."""
-        self._listeners.append(listener)
 
 
 class PhysicalMedium(MediumBase):
@@ -202,11 +132,10 @@ class PhysicalMedium(MediumBase):
         self._ramp = radio.ramp_up_s
         self._deaf = deaf_durations_s(radio)
         self._range2 = squared_audible_range_m2(radio)
-        self._sq: FloatArray = np.zeros(self._n)  # |x|^2 per agent, m^2, of the cached version
-        self._minus2x: FloatArray | None = None  # -2 x per agent, m, of the cached version
         self._loss = radio.loss_probability
+        self._draws = LossDraws(rng, self._n)
         self._ongoing: list[_OnAir] = []
-        self._version = state.version
+        self._version = state.version - 1  # no row is valid yet
         self._rows: list[Row | None] = [None] * self._n  # (base, collides, extra)
         self._end_cb = self._end  # bound once, appended to every end event
         self._n_ended = self._n_overlaps = self._n_row_updates = 0
@@ -246,34 +175,27 @@ class PhysicalMedium(MediumBase):
         return self._n_row_updates
 
     def _row(self, sender: int) -> Row:
-        """Cached (base, collides, None) rows of ``sender``, recomputed after a position change.
-
-        Squared distances come as ``|x_r|^2 - 2 x_r . x_s + |x_s|^2`` from norms
-        computed once per position version: a row then costs one small matrix
-        product (half the cost of differences). The cancellation error, about
-        1e-16 |x|^2, only matters for a receiver that close to the range boundary.
-        """
+        """Cached (base, collides, None) rows of ``sender``, recomputed after a position change."""
         state = self._state
-        if state.version != self._version or self._minus2x is None:
+        if state.version != self._version:
             self._new_positions(state.position)
         row = self._rows[sender]
         if row is not None:
             return row
-        sq = self._sq
         if self._cull is None:
-            hears = self._minus2x @ state.position[sender] + sq <= self._range2 - sq[sender]
+            hears = squared_distances(state.position, sender) <= self._range2
             collides = hears.view(np.int8)  # True is 1 == COLLIDED: what this sender's frames do to others
-        else:  # the same test on the candidates only
+        else:  # the same test on the candidates only (element-wise: the same bits)
             cand = self._cull.candidates(sender)
-            near = (self._minus2x[cand] @ state.position[sender] + sq[cand] <= self._range2 - sq[sender]).tobytes()
+            near = (squared_lengths(state.position, sender, cand) <= self._range2).tobytes()
             last = self._culled[sender]
             if last is not None and last[0] is cand and last[1] == near:  # nobody crossed the range: same rows
                 self._rows[sender] = last[2]
                 return last[2]
             collides = np.zeros(self._n, dtype=np.int8)
             collides[cand[np.frombuffer(near, dtype=bool)]] = 1
-        base = _BASE_BY_AUDIBLE.take(collides)
-        base[sender] = _SENDER
+        base = BASE_BY_AUDIBLE.take(collides)
+        base[sender] = SENDER
         # Both rows are shared by every frame of this sender until the next move; they
         # never leave the medium (listeners get new arrays), so nothing mutates them.
         row = self._rows[sender] = base, collides, None
@@ -283,11 +205,9 @@ class PhysicalMedium(MediumBase):
         return row
 
     def _new_positions(self, position: FloatArray) -> None:
-        """Forget every cached row; precompute what all rows of this position version share."""
+        """Forget every cached row (and refresh the k-d tree) after the agents moved."""
         self._version = self._state.version
         self._rows = [None] * self._n
-        self._sq = np.einsum("ij,ij->i", position, position)
-        self._minus2x = -2.0 * position
         if self._cull is not None:
             self._cull.refresh(position)
 
@@ -311,7 +231,7 @@ class PhysicalMedium(MediumBase):
             or type(payload) is not bytes
             or not 0 <= sender < self._n
             or len(payload) > P2P_MAX_DATA_BYTES
-            or state.status[sender] != _FLYING
+            or state.status[sender] != FLYING
         ):
             sender, payload = check_transmit(state, sender, payload)
         row = self._rows[sender]
@@ -357,19 +277,14 @@ class PhysicalMedium(MediumBase):
         rec = cast(_OnAir, event.value)
         out = base_outcomes(self._state.status, rec)
         if self._loss > 0.0:
-            _apply_loss(out, self._rng.random(self._n), self._loss)
+            _apply_loss(out, self._draws.next(), self._loss)
         self._n_ended += 1
         self._report(rec.frame, out)
-
-    def _report(self, frame: Frame, out: OutcomeArray) -> None:
-        """Hand one frame's outcomes to every listener, in subscription order."""
-        for listener in self._listeners:
-            listener(frame, out)
 
 
 def base_outcomes(status: NDArray[np.int8], rec: _OnAir) -> OutcomeArray:
     """Outcomes of ``rec`` before any loss: receiver status, its base row and its overlap marks."""
-    out = _DOWN_BY_STATUS.take(status)
+    out = DOWN_BY_STATUS.take(status)
     np.maximum(out, rec.base, out=out)
     if rec.acc is not None:
         np.maximum(out, rec.acc, out=out)
@@ -397,62 +312,38 @@ def _mark_busy(acc: OutcomeArray | None, like: OutcomeArray, agent: int) -> Outc
     """Set RECEIVER_BUSY at ``agent``, allocating ``acc`` on first use."""
     if acc is None:
         acc = np.zeros_like(like)
-    acc[agent] = _BUSY  # BUSY outranks the only other mark (COLLIDED)
+    acc[agent] = BUSY  # BUSY outranks the only other mark (COLLIDED)
     return acc
 
 
 def _apply_loss(out: OutcomeArray, u: NDArray[np.float64], p: float) -> None:
     """Mark LOST where nothing of higher precedence applied and ``u < p``."""
-    out[(u < p) & (out == _DELIVERED)] = _LOST
-
-
-class IdealMedium(MediumBase):
-    """Instant, lossless broadcast: every agent whose radio is up gets every frame.
-
-    Same interface as :class:`PhysicalMedium`; ``t_start = t_end = t_request``
-    and the end event is scheduled with delay 0, so listeners run after the
-    events already scheduled for the same instant. Outcomes are SENDER,
-    RECEIVER_DOWN or DELIVERED. ``radio`` and ``rng`` are accepted for the
-    common signature and not used.
-    """
-
-    def __init__(self, env: simpy.Environment, radio: RadioConfig, state: SwarmState, rng: np.random.Generator):
-        super().__init__(env, state)
-        self._end_cb = self._end
-        self._n_ended = 0
-
-    @property
-    def n_ended(self) -> int:
-        """Frames whose end event has run."""
-        return self._n_ended
-
-    def transmit(self, sender: int, payload: bytes) -> Frame:
-        """Send ``payload`` from ``sender`` now (see :meth:`PhysicalMedium.transmit`)."""
-        sender, payload = check_transmit(self._state, sender, payload)
-        now = self._env.now
-        frame = Frame(self._n_frames, sender, now, now, now, payload)
-        self._n_frames += 1
-        Timeout(self._env, 0.0, frame).callbacks.append(self._end_cb)
-        return frame
-
-    def _end(self, event: Event) -> None:
-        """Outcomes at delay 0: DELIVERED where up, RECEIVER_DOWN elsewhere, SENDER at the sender."""
-        frame = cast(Frame, event.value)
-        out = _DOWN_BY_STATUS.take(self._state.status)
-        out[frame.sender] = _SENDER
-        self._n_ended += 1
-        for listener in self._listeners:
-            listener(frame, out)
+    out[(u < p) & (out == DELIVERED)] = LOST
 
 
 def make_medium(
-    env: simpy.Environment, radio: RadioConfig, state: SwarmState, rng: np.random.Generator
-) -> PhysicalMedium | IdealMedium:
-    """The medium selected by ``radio.medium``; the fidelity medium if any fidelity option is on."""
+    env: simpy.Environment, radio: RadioConfig, state: SwarmState, rng: np.random.Generator,
+    compiled: bool | None = None,
+) -> MediumBase:
+    """The medium selected by ``radio.medium``: ideal; with a fidelity option on, the fidelity medium;
+    else the physical medium, compiled (:class:`~cosim.radio.compiled.CompiledMedium`) or its NumPy
+    reference (:class:`PhysicalMedium`) as ``compiled`` asks (``None``: compiled when numba is installed).
+    The fidelity medium has NumPy code only.
+
+    Raises
+    ------
+    ValueError
+        If ``compiled`` is True and numba is not installed.
+    """
+    compiled = use_compiled(compiled)
     if radio.medium == MediumKind.IDEAL:
         return IdealMedium(env, radio, state, rng)
     from cosim.radio.fidelity import FidelityMedium, needs_fidelity
 
     if needs_fidelity(radio):
         return FidelityMedium(env, radio, state, rng)
+    if compiled:
+        from cosim.radio.compiled import CompiledMedium
+
+        return CompiledMedium(env, radio, state, rng)
     return PhysicalMedium(env, radio, state, rng)

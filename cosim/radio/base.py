@@ -1,0 +1,208 @@
+"""What every radio medium shares: the frame record, the listener interface, checks and the ideal medium.
+
+The physical media (:mod:`cosim.radio.medium` with its NumPy reference path,
+:mod:`cosim.radio.compiled` with its compiled one, :mod:`cosim.radio.fidelity`)
+build on :class:`MediumBase`; :class:`IdealMedium` is complete here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol, cast
+
+import numpy as np
+import simpy
+from numpy.typing import NDArray
+from simpy.events import Event, Timeout
+
+from cosim.config.models import RadioConfig
+from cosim.jit import code_name
+from cosim.radio.airtime import P2P_MAX_DATA_BYTES
+from cosim.radio.outcomes import Outcome
+from cosim.state import FloatArray, Status, SwarmState
+
+OutcomeArray = NDArray[np.int8]
+
+
+@dataclass(slots=True)
+class Frame:
+    """One transmission. Treat as read-only (not frozen: that would cost 0.6 us per frame).
+
+    Attributes
+    ----------
+    index : 0, 1, 2, ... in ``transmit()`` call order.
+    sender : agent index of the sender.
+    t_request : ``env.now`` of the transmit call (TX ramp-up starts), s.
+    t_start : on-air start, ``t_request + ramp_up_s``, s.
+    t_end : on-air end, ``t_request + (ramp_up_s + airtime)``, s.
+    payload : the P2P data bytes (at most 60).
+    """
+
+    index: int
+    sender: int
+    t_request: float
+    t_start: float
+    t_end: float
+    payload: bytes
+
+
+FrameListener = Callable[[Frame, OutcomeArray], None]
+"""Called once per frame at its end: ``(frame, outcomes)``, outcomes shape (n_agents,), int8 Outcome codes."""
+
+
+class Medium(Protocol):
+    """What the rest of the simulator needs from a radio medium."""
+
+    def subscribe(self, listener: FrameListener) -> None:
+        """Add a listener; listeners are called in subscription order."""
+
+    def transmit(self, sender: int, payload: bytes) -> Frame:
+        """Send ``payload`` from ``sender`` now."""
+
+    @property
+    def n_frames(self) -> int:
+        """Frames transmitted so far."""
+
+
+# Outcome codes are ordered by precedence except LOST (see outcomes.py), so
+# np.maximum merges every cause but loss; loss is applied last, where DELIVERED.
+assert Outcome.SENDER > Outcome.RECEIVER_DOWN > Outcome.RECEIVER_BUSY > Outcome.BELOW_SENSITIVITY
+assert Outcome.BELOW_SENSITIVITY > Outcome.COLLIDED > Outcome.DELIVERED
+SENDER = np.int8(Outcome.SENDER)
+BUSY = np.int8(Outcome.RECEIVER_BUSY)
+LOST = np.int8(Outcome.LOST)
+DELIVERED = np.int8(Outcome.DELIVERED)  # numpy compares an IntEnum 6x slower than an int8
+FLYING = int(Status.FLYING)
+# Audible (1) or not (0) -> DELIVERED or BELOW_SENSITIVITY, the base outcome of a frame.
+BASE_BY_AUDIBLE = np.array([Outcome.BELOW_SENSITIVITY, Outcome.DELIVERED], dtype=np.int8)
+# Status code -> RECEIVER_DOWN contribution: one take() per frame instead of compare + where.
+DOWN_BY_STATUS = np.full(max(Status) + 1, Outcome.RECEIVER_DOWN, dtype=np.int8)
+DOWN_BY_STATUS[Status.FLYING] = Outcome.DELIVERED
+
+
+def check_transmit(state: SwarmState, sender: int, payload: bytes) -> tuple[int, bytes]:
+    """Validate a transmit request eagerly; return it as ``(int sender, bytes payload)``.
+
+    Raises
+    ------
+    ValueError
+        If ``sender`` is not an agent index, its radio is not up, or the
+        payload exceeds 60 bytes.
+    """
+    if type(payload) is not bytes:
+        payload = bytes(payload)
+    if len(payload) > P2P_MAX_DATA_BYTES:
+        raise ValueError(f"payload of {len(payload)} bytes exceeds the P2P maximum of {P2P_MAX_DATA_BYTES}")
+    n_agents = state.status.shape[0]
+    if isinstance(sender, bool) or not isinstance(sender, (int, np.integer)) or not 0 <= sender < n_agents:
+        raise ValueError(f"sender must be an agent index in [0, {n_agents}), got {sender!r}")
+    if state.status[sender] != FLYING:
+        raise ValueError(f"agent {sender} cannot transmit: its radio is not up (status {int(state.status[sender])})")
+    return int(sender), payload
+
+
+def squared_distances(position: FloatArray, sender: int) -> FloatArray:
+    """Squared distance of every agent to ``sender``, shape (n_agents,), m^2.
+
+    Written out element by element, ``(dx dx + dy dy) + dz dz``, so that the
+    compiled kernels (:mod:`cosim.radio.kernels`) get the same bits and any
+    subset of receivers gets the bits it has in the full row (culling is exact).
+    """
+    d = position - position[sender]
+    out: FloatArray = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2]
+    return out
+
+
+class LossDraws:
+    """The random-loss uniforms, one ``(n_agents,)`` row per frame end, drawn a block at a time.
+
+    ``rng.random((k, n))`` fills its rows with the doubles ``k`` calls of
+    ``rng.random(n)`` would return, in the same order, so each frame sees the
+    values the one-call-per-frame scheme gave it. The generator must be the
+    medium's own: the block draws ahead of the frames that use it.
+    """
+
+    def __init__(self, rng: np.random.Generator, n_agents: int, block_values: int = 1 << 14) -> None:
+        self._rng, self._n = rng, n_agents
+        self._rows = max(1, block_values // n_agents)
+        self._block: FloatArray = np.empty((0, n_agents))
+        self._k = 0
+
+    def next(self) -> FloatArray:
+        """The uniforms of the next frame end, shape (n_agents,), in [0, 1)."""
+        k = self._k
+        if k == len(self._block):
+            self._block, k = self._rng.random((self._rows, self._n)), 0
+        self._k = k + 1
+        row: FloatArray = self._block[k]
+        return row
+
+
+class MediumBase:
+    """What every medium shares: the kernel, the swarm state, the listeners and the frame count."""
+
+    compiled = False
+    """Whether the per-frame work runs in compiled kernels (recorded as ``medium_code``)."""
+
+    def __init__(self, env: simpy.Environment, state: SwarmState) -> None:
+        self._env = env
+        self._state = state
+        self._listeners: list[FrameListener] = []
+        self._n_frames = 0
+
+    @property
+    def n_frames(self) -> int:
+        """Frames transmitted so far."""
+        return self._n_frames
+
+    def subscribe(self, listener: FrameListener) -> None:
+        """Add a listener; listeners are called in subscription order at every frame end."""
+        self._listeners.append(listener)
+
+    def attrs(self) -> dict[str, Any]:
+        """Which code ran the medium, for the result's root attributes."""
+        return {"medium_code": code_name(self.compiled)}
+
+    def _report(self, frame: Frame, out: OutcomeArray) -> None:
+        """Hand one frame's outcomes to every listener, in subscription order."""
+        for listener in self._listeners:
+            listener(frame, out)
+
+
+class IdealMedium(MediumBase):
+    """Instant, lossless broadcast: every agent whose radio is up gets every frame.
+
+    Same interface as :class:`~cosim.radio.medium.PhysicalMedium`;
+    ``t_start = t_end = t_request`` and the end event is scheduled with delay
+    0, so listeners run after the events already scheduled for the same
+    instant. Outcomes are SENDER, RECEIVER_DOWN or DELIVERED. ``radio`` and
+    ``rng`` are accepted for the common signature and not used.
+    """
+
+    def __init__(self, env: simpy.Environment, radio: RadioConfig, state: SwarmState, rng: np.random.Generator):
+        super().__init__(env, state)
+        self._end_cb = self._end
+        self._n_ended = 0
+
+    @property
+    def n_ended(self) -> int:
+        """Frames whose end event has run."""
+        return self._n_ended
+
+    def transmit(self, sender: int, payload: bytes) -> Frame:
+        """Send ``payload`` from ``sender`` now (see :meth:`PhysicalMedium.transmit`)."""
+        sender, payload = check_transmit(self._state, sender, payload)
+        now = self._env.now
+        frame = Frame(self._n_frames, sender, now, now, now, payload)
+        self._n_frames += 1
+        Timeout(self._env, 0.0, frame).callbacks.append(self._end_cb)
+        return frame
+
+    def _end(self, event: Event) -> None:
+        """Outcomes at delay 0: DELIVERED where up, RECEIVER_DOWN elsewhere, SENDER at the sender."""
+        frame = cast(Frame, event.value)
+        out = DOWN_BY_STATUS.take(self._state.status)
+        out[frame.sender] = SENDER
+        self._n_ended += 1
+        self._report(frame, out)

@@ -1,0 +1,132 @@
+"""The physical medium with its per-frame work compiled: two kernel calls per frame.
+
+:class:`CompiledMedium` has the model, the events, the tie rule, the loss
+draws and the outcomes of :class:`~cosim.radio.medium.PhysicalMedium` (its
+NumPy reference, tested equal frame for frame) and differs in how the work is
+done: each transmit computes the sender's audible row and marks the overlaps
+with the frames on air in one call of :func:`cosim.radio.kernels.transmit`;
+each end event builds the outcome vector and frees the frame's slot in one
+call of :func:`cosim.radio.kernels.end`. Rows are not cached: at the sizes
+where rows could be reused (static swarms) a row costs less than the look-up.
+"""
+
+from __future__ import annotations
+
+from typing import cast
+
+import numpy as np
+import simpy
+from numpy.typing import NDArray
+from simpy.events import Event, Timeout
+
+from cosim.config.models import RadioConfig
+from cosim.radio import kernels
+from cosim.radio.airtime import P2P_MAX_DATA_BYTES, deaf_durations_s
+from cosim.radio.base import FLYING, Frame, LossDraws, MediumBase, check_transmit
+from cosim.radio.channel import audible_range_m, squared_audible_range_m2
+from cosim.radio.culling import Neighbours, use_culling
+from cosim.state import SwarmState
+
+_EVERYONE = np.empty(0, dtype=np.int64)  # "no candidate list": the kernel tests every agent
+_NO_DRAWS = np.empty(0)
+INITIAL_SLOTS = 16
+
+
+class CompiledMedium(MediumBase):
+    """Pure-ALOHA half-duplex broadcast channel (see :mod:`cosim.radio.medium`), compiled per frame.
+
+    Parameters
+    ----------
+    env, radio, state, rng : as for :class:`~cosim.radio.medium.PhysicalMedium`.
+    """
+
+    compiled = True
+
+    def __init__(self, env: simpy.Environment, radio: RadioConfig, state: SwarmState, rng: np.random.Generator):
+        super().__init__(env, state)
+        self._n = state.n_agents
+        self._ramp = radio.ramp_up_s
+        self._deaf = deaf_durations_s(radio)
+        self._loss = radio.loss_probability
+        self._draws = LossDraws(rng, self._n)
+        self._F, self._I, self._R = kernels.empty_slots(
+            INITIAL_SLOTS, self._n, squared_audible_range_m2(radio), self._ramp, self._loss)
+        self._frames: list[Frame | None] = [None] * INITIAL_SLOTS
+        self._end_cb = self._end
+        self._n_ended = 0
+        range_m = audible_range_m(radio)
+        self._cull = Neighbours(range_m, radio.culling_margin_m) if use_culling(
+            radio.culling, state.position, range_m) else None
+        self._version = state.version - 1  # the tree is built at the first transmit
+
+    @property
+    def culled(self) -> bool:
+        """Whether rows are computed over k-d tree candidates only."""
+        return self._cull is not None
+
+    @property
+    def n_tree_builds(self) -> int:
+        """k-d tree (re)builds so far (0 without culling)."""
+        return 0 if self._cull is None else self._cull.n_builds
+
+    @property
+    def n_ended(self) -> int:
+        """Frames whose end event has run (and whose listeners were called)."""
+        return self._n_ended
+
+    @property
+    def n_overlaps(self) -> int:
+        """Pairs of frames whose on-air intervals overlapped (each pair counted once)."""
+        return kernels.n_overlaps(self._I)
+
+    @property
+    def n_row_updates(self) -> int:
+        """Audibility rows computed: one per frame (rows are not cached)."""
+        return self._n_frames
+
+    def _candidates(self, sender: int) -> NDArray[np.int64]:
+        """k-d tree candidates of ``sender`` (the tree refreshed after a position change)."""
+        assert self._cull is not None
+        state = self._state
+        if state.version != self._version:
+            self._version = state.version
+            self._cull.refresh(state.position)
+        return self._cull.candidates(sender)
+
+    def transmit(self, sender: int, payload: bytes) -> Frame:
+        """Start sending ``payload`` from ``sender`` now (see :meth:`PhysicalMedium.transmit`)."""
+        state = self._state
+        if (
+            type(sender) is not int
+            or type(payload) is not bytes
+            or not 0 <= sender < self._n
+            or len(payload) > P2P_MAX_DATA_BYTES
+            or state.status[sender] != FLYING
+        ):
+            sender, payload = check_transmit(state, sender, payload)
+        now = self._env.now
+        deaf = self._deaf[len(payload)]
+        frame = Frame(self._n_frames, sender, now, now + self._ramp, now + deaf, payload)
+        self._n_frames += 1
+        if self._I[kernels.N_FREE, -1] == 0:
+            self._grow()
+        cand = _EVERYONE if self._cull is None else self._candidates(sender)
+        slot = kernels.transmit(state.position, cand, self._F, self._I, self._R, sender, now, deaf)
+        self._frames[slot] = frame
+        Timeout(self._env, deaf, slot).callbacks.append(self._end_cb)
+        return frame
+
+    def _grow(self) -> None:
+        """Twice the slots (more frames on air at once than ever before)."""
+        self._F, self._I, self._R = kernels.grown(self._F, self._I, self._R)
+        self._frames.extend([None] * len(self._frames))
+
+    def _end(self, event: Event) -> None:
+        """End event of one frame: its outcomes in one kernel call, then the listeners."""
+        slot = cast(int, event.value)
+        u = self._draws.next() if self._loss > 0.0 else _NO_DRAWS
+        out = kernels.end(self._state.status, u, self._F, self._I, self._R, slot)
+        frame = self._frames[slot]
+        self._frames[slot] = None
+        self._n_ended += 1
+        self._report(cast(Frame, frame), out)

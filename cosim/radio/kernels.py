@@ -1,0 +1,185 @@
+"""Compiled per-frame work of :class:`~cosim.radio.compiled.CompiledMedium`.
+
+The NumPy :class:`~cosim.radio.medium.PhysicalMedium` is the reference; these
+kernels do its arithmetic receiver by receiver (same formulas, same order, so
+the same bits) in two calls per frame, one at transmit and one at the end.
+
+A call costs ~0.15 us per argument, so the state travels in three arrays
+(``cap`` slots for frames on air, ``n`` agents):
+
+* ``F`` float64 (cap + 1, 3): row ``s`` holds slot ``s``'s t_request,
+  t_start, t_end (s); row ``cap`` the parameters (squared range m^2, ramp-up
+  s, loss probability);
+* ``I`` int64 (4, cap + 1): ``I[0, s]`` slot ``s``'s sender, ``I[1, s]``
+  whether it has overlap marks (0/1), ``I[2, :on]`` the slots on air in
+  transmit order, ``I[3, :free]`` the free slots (a stack); column ``cap``
+  holds the counts: ``on``, ``free``, overlapping pairs so far;
+* ``R`` int8 (2, cap, n): ``R[0, s]`` 1 where slot ``s``'s frame is audible
+  (what it does to others), ``R[1, s]`` its RECEIVER_BUSY / COLLIDED marks.
+
+A slot is taken at transmit and given back by its end event; the caller grows
+the arrays (:func:`grown`) when no slot is free.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cosim.jit import jit
+from cosim.radio.outcomes import Outcome
+from cosim.state import Status
+
+Int8Array = NDArray[np.int8]
+Int64Array = NDArray[np.int64]
+FloatArray = NDArray[np.float64]
+Slots = tuple[FloatArray, Int64Array, Int8Array]
+
+T_REQUEST, T_START, T_END = 0, 1, 2  # columns of F
+P_RANGE2, P_RAMP, P_LOSS = 0, 1, 2  # columns of F[cap]
+SENDER_ROW, MARKED_ROW, ON_AIR_ROW, FREE_ROW = 0, 1, 2, 3  # rows of I
+N_ON_AIR, N_FREE, N_OVERLAPS = 0, 1, 2  # rows of I[:, cap]
+_FLYING = int(Status.FLYING)
+_DELIVERED, _BELOW, _LOST = int(Outcome.DELIVERED), int(Outcome.BELOW_SENSITIVITY), int(Outcome.LOST)
+_BUSY, _DOWN, _SENDER = int(Outcome.RECEIVER_BUSY), int(Outcome.RECEIVER_DOWN), int(Outcome.SENDER)
+
+
+def empty_slots(cap: int, n: int, range2_m2: float, ramp_s: float, loss: float) -> Slots:
+    """``(F, I, R)`` with ``cap`` free slots for ``n`` agents and the given parameters."""
+    F = np.zeros((cap + 1, 3))
+    F[cap] = range2_m2, ramp_s, loss
+    I = np.zeros((4, cap + 1), dtype=np.int64)
+    I[FREE_ROW, :cap] = np.arange(cap - 1, -1, -1)  # popped from the end: slot 0 first
+    I[N_FREE, cap] = cap
+    return F, I, np.zeros((2, cap, n), dtype=np.int8)
+
+
+def grown(F: FloatArray, I: Int64Array, R: Int8Array) -> Slots:
+    """The slot arrays with twice the capacity, every slot kept where it is."""
+    cap, n = R.shape[1], R.shape[2]
+    F2, I2, R2 = empty_slots(2 * cap, n, *F[cap])
+    F2[:cap] = F[:cap]
+    R2[:, :cap] = R
+    I2[[SENDER_ROW, MARKED_ROW, ON_AIR_ROW], :cap] = I[[SENDER_ROW, MARKED_ROW, ON_AIR_ROW], :cap]
+    n_free = int(I[N_FREE, cap])
+    I2[FREE_ROW, :cap] = np.arange(2 * cap - 1, cap - 1, -1)  # the new slots, then the old free ones
+    I2[FREE_ROW, cap:cap + n_free] = I[FREE_ROW, :n_free]
+    I2[[N_ON_AIR, N_FREE, N_OVERLAPS], 2 * cap] = I[N_ON_AIR, cap], cap + n_free, I[N_OVERLAPS, cap]
+    return F2, I2, R2
+
+
+def n_overlaps(I: Int64Array) -> int:
+    """Overlapping pairs of frames so far."""
+    return int(I[N_OVERLAPS, I.shape[1] - 1])
+
+
+def n_free(I: Int64Array) -> int:
+    """Free slots."""
+    return int(I[N_FREE, I.shape[1] - 1])
+
+
+@jit
+def _audible_row(pos: FloatArray, sender: int, range2: float, cand: Int64Array, row: Int8Array) -> None:
+    """``row[r] = 1`` where ``(dx dx + dy dy) + dz dz <= range2`` (over ``cand`` only, if it is not empty)."""
+    xs, ys, zs = pos[sender, 0], pos[sender, 1], pos[sender, 2]
+    if cand.shape[0] == 0:
+        for r in range(row.shape[0]):
+            dx, dy, dz = pos[r, 0] - xs, pos[r, 1] - ys, pos[r, 2] - zs
+            row[r] = 1 if dx * dx + dy * dy + dz * dz <= range2 else 0
+        return
+    row[:] = 0
+    for k in range(cand.shape[0]):
+        r = cand[k]
+        dx, dy, dz = pos[r, 0] - xs, pos[r, 1] - ys, pos[r, 2] - zs
+        row[r] = 1 if dx * dx + dy * dy + dz * dz <= range2 else 0
+
+
+@jit
+def _merge(I: Int64Array, R: Int8Array, f: int, marks: Int8Array) -> None:
+    """Marks of ``f`` = max(its marks, ``marks``), starting from ``marks`` if it has none yet."""
+    row = R[1, f]
+    if I[MARKED_ROW, f] == 0:
+        row[:] = marks
+        I[MARKED_ROW, f] = 1
+        return
+    for r in range(row.shape[0]):
+        if marks[r] > row[r]:
+            row[r] = marks[r]
+
+
+@jit
+def _mark_busy(I: Int64Array, R: Int8Array, f: int, agent: int) -> None:
+    """RECEIVER_BUSY at ``agent`` in the marks of ``f`` (BUSY outranks the only other mark, COLLIDED)."""
+    if I[MARKED_ROW, f] == 0:
+        R[1, f, :] = 0
+        I[MARKED_ROW, f] = 1
+    R[1, f, agent] = _BUSY
+
+
+@jit
+def transmit(
+    pos: FloatArray, cand: Int64Array, F: FloatArray, I: Int64Array, R: Int8Array, sender: int, now: float,
+    deaf: float,
+) -> int:
+    """Put a new frame on air: its audible row, and the overlap marks against every frame still on air.
+
+    ``cand``: the receivers to test (empty: every agent). ``deaf``: ramp-up
+    plus airtime, s. Needs a free slot. Returns the frame's slot.
+    """
+    cap = R.shape[1]
+    t_request, t_start, t_end = now, now + F[cap, P_RAMP], now + deaf  # the Frame's own float sums
+    free = I[N_FREE, cap] - 1
+    g = I[FREE_ROW, free]
+    I[N_FREE, cap] = free
+    F[g, T_REQUEST], F[g, T_START], F[g, T_END] = t_request, t_start, t_end
+    I[SENDER_ROW, g], I[MARKED_ROW, g] = sender, 0
+    _audible_row(pos, sender, F[cap, P_RANGE2], cand, R[0, g])
+    n_on = I[N_ON_AIR, cap]
+    for k in range(n_on):
+        f = I[ON_AIR_ROW, k]
+        f_req, f_start, f_end = F[f, T_REQUEST], F[f, T_START], F[f, T_END]
+        if f_end <= t_request:  # ended by now (its end event may be yet to run at this instant)
+            continue
+        if f_start < t_end and t_start < f_end:  # on air together: both collide
+            I[N_OVERLAPS, cap] += 1
+            _merge(I, R, f, R[0, g])
+            _merge(I, R, g, R[0, f])
+        if t_request < f_end and f_start < t_end:  # g's sender deaf during f
+            _mark_busy(I, R, f, sender)
+        if f_req < t_end and t_start < f_end:  # f's sender deaf during g
+            _mark_busy(I, R, g, I[SENDER_ROW, f])
+    I[ON_AIR_ROW, n_on] = g
+    I[N_ON_AIR, cap] = n_on + 1
+    return g
+
+
+@jit
+def end(status: Int8Array, u: FloatArray, F: FloatArray, I: Int64Array, R: Int8Array, g: int) -> Int8Array:
+    """Outcomes of the frame in slot ``g`` at its end (a new array, shape (n,)), and its slot freed.
+
+    ``u``: the frame's loss uniforms, shape (n,), read only if the loss probability is > 0.
+    """
+    cap, n = R.shape[1], R.shape[2]
+    p_loss = F[cap, P_LOSS]
+    out = np.empty(n, dtype=np.int8)
+    row, marks, marked = R[0, g], R[1, g], I[MARKED_ROW, g] != 0
+    for r in range(n):
+        o = _DELIVERED if status[r] == _FLYING else _DOWN
+        if row[r] == 0 and _BELOW > o:
+            o = _BELOW
+        if marked and marks[r] > o:
+            o = marks[r]
+        if o == _DELIVERED and p_loss > 0.0 and u[r] < p_loss:
+            o = _LOST
+        out[r] = o
+    out[I[SENDER_ROW, g]] = _SENDER
+    n_on = I[N_ON_AIR, cap]
+    k = 0
+    while I[ON_AIR_ROW, k] != g:
+        k += 1
+    for j in range(k, n_on - 1):  # keep transmit order
+        I[ON_AIR_ROW, j] = I[ON_AIR_ROW, j + 1]
+    I[N_ON_AIR, cap] = n_on - 1
+    I[FREE_ROW, I[N_FREE, cap]] = g
+    I[N_FREE, cap] += 1
+    return out
