@@ -113,6 +113,22 @@ def test_compiled_step_follows_every_role() -> None:
     assert p0[-1, 1, 2] == 0.0 and p0[-1, 3, 0] > 4.0  # landed; flew on
 
 
+@pytest.mark.skipif(not quadrotor_kernel.AVAILABLE, reason="numba is not installed")
+def test_compiled_step_finds_the_same_collisions() -> None:
+    """Two drones flying head-on collide, the absent one in their way does not: both paths agree."""
+    runs = []
+    for compiled in (False, True):
+        dyn, state, crashes = _swarm([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [0.5, 0.0, 1.0], [0.5, 2.0, 1.0]],
+                                     DynamicsConfig(model=DynamicsKind.QUADROTOR), compiled=compiled)
+        state.set_status(2, Status.ABSENT)
+        path = _fly(dyn, state, 1.5, lambda _k, _p: np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0] * 3,
+                                                              [0.0] * 3]))
+        runs.append((path, crashes))
+    (p0, c0), (p1, c1) = runs
+    np.testing.assert_allclose(p1, p0, rtol=0, atol=1e-9)
+    assert c1 == c0 == [(0, "collision"), (1, "collision")]
+
+
 def test_free_fall_matches_g_t_squared() -> None:
     """Motors off and no drag: z(t) = z0 - g t^2 / 2 until the floor."""
     cfg = DynamicsConfig(model=DynamicsKind.QUADROTOR, disturbances=CALM,

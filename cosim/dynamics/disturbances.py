@@ -107,6 +107,15 @@ class Disturbances:
             ou_step(self.gust, self._gusts.next(), self._decay)
         return self.gust if self._calm_mean else self.wind_mean + self.gust
 
+    @property
+    def decay(self) -> float:
+        """Per-step factor of the gusts' Ornstein-Uhlenbeck update, ``exp(-dt / tau)``."""
+        return self._decay
+
+    def kicks(self) -> FloatArray | None:
+        """This step's gust kicks (n, 3), m/s, for the caller to apply as :meth:`wind` would; None without gusts."""
+        return None if self._gusts is None else self._gusts.next()
+
     def motor_noise(self) -> FloatArray | None:
         """This step's relative thrust noise (n, 4), or None without motor noise."""
         return None if self._motor is None else self._motor.next()

@@ -149,8 +149,10 @@ class QuadrotorDynamics:
         self._tan_cone = float(np.tan(cfg.disturbances.downwash_half_angle_rad))
         self.compiled = use_compiled(compiled)
         self._kernel_args = self._kernel_constants() if self.compiled else ()
-        self._dv = np.empty((n, 3))
-        self._no_noise = np.zeros((n, 4))
+        self._dv, self._wind = np.empty((n, 3)), np.empty((n, 3))
+        self._zeros3, self._zeros4 = np.zeros((n, 3)), np.zeros((n, 4))
+        self._margin = np.array([-np.inf])  # the compiled step's _pair_margin
+        self._hits = np.empty((n * (n - 1) // 2, 2), dtype=np.int64)
 
     # -- life cycle -------------------------------------------------------------------
 
@@ -233,44 +235,30 @@ class QuadrotorDynamics:
         self._finish(plan)
 
     def _kernel_constants(self) -> tuple[Any, ...]:
-        """The constant arguments of :func:`~cosim.dynamics.quadrotor_kernel.controlled_dv`, in order."""
-        g, m, af = self.gains, self.maps, self.airframe
-        ticks = m.ticks
-        rest = np.stack(m.rest)
-        rest_commands = np.zeros((ticks + 1, _Z.width, 4 * ticks))
-        for r in range(1, ticks + 1):
-            rest_commands[r, :, :4 * r] = m.rest_commands[r]
+        """The constant arguments of :func:`~cosim.dynamics.quadrotor_kernel.step` after ``hits``, in order."""
+        g, m, af, cfg = self.gains, self.maps, self.airframe, self.cfg
+        squares = quadrotor_kernel.sparse_maps([m.step, m.first, m.tick, *m.rest[1:]])
+        commands = quadrotor_kernel.sparse_maps([m.commands, m.command, *m.rest_commands[1:]])
         forms = af.gyro_forms
         gyro_coef = np.array([forms[5, 0], forms[6, 1], forms[1, 2]])  # (1, 2), (2, 0), (0, 1) of omega outer omega
-        return (self.cfg.step_s, np.diag(g.velocity[:3]).copy(), np.diag(g.velocity[3:]).copy(), g.output_low,
-                g.output_high, g.thrust_base, gyro_coef, m.step, m.commands, m.first, m.tick, m.command, rest,
-                rest_commands, ticks, self._i_low, self._i_high, float(self._tilt_map[1, 0]),
-                float(self._axial_map[2]), self._drag_dv, float(self._gravity_dv[2]))
+        return (self.disturbances.decay, cfg.step_s, np.diag(g.velocity[:3]).copy(), np.diag(g.velocity[3:]).copy(),
+                g.output_low, g.output_high, g.thrust_base, gyro_coef, *squares, *commands, m.ticks, self._i_low,
+                self._i_high, float(self._tilt_map[1, 0]), float(self._axial_map[2]), self._drag_dv, float(self._gravity_dv[2]), self._collide2,
+                cfg.quadrotor.rotor_radius_m, self._tan_cone, cfg.disturbances.downwash_gain, cfg.step_s / af.mass)
 
     def _step_compiled(self, command: FloatArray, estimate: PositionEstimate, plan: _Plan) -> None:
         """:meth:`step` by the compiled kernel: same draws, same order, same roles."""
-        s, v, dv, z = self.state, self._views, self._dv, self.z
+        s, v, d = self.state, self._views, self.disturbances
         v_sp = command if plan.simple else self._setpoints(command, plan)
-        frozen = None if plan.simple or not plan.frozen.any() else plan.frozen
-        if frozen is not None:
-            z0, q0 = z[frozen], s.attitude[frozen]
-        wind = self.disturbances.wind()
-        noise = self.disturbances.motor_noise()
-        quadrotor_kernel.controlled_dv(
-            s.attitude, v_sp, estimate.velocity(), self.velocity_pid, z, self._yaw_sp_plus_pi, s.velocity,
-            wind, self._no_noise if noise is None else noise, v.R0, self._angles, dv, plan.level, plan.off,
-            plan.f_high_each, *self._kernel_args)
-        if s.n_agents > 1:
-            self._pairs(plan, dv)
-        if not plan.simple:  # as _hold_back, whose attitude part follows the turn below
-            if frozen is not None:
-                z[frozen], dv[frozen] = z0, 0.0
-            z[plan.off, _CONTROLLER_STATE] = 0.0
-            self.velocity_pid[plan.off] = 0.0
-        quadrotor_kernel.integrate(s.attitude, v.phi, dv, s.position, s.velocity, s.acceleration, s.body_rate,
-                                   v.omega, self.cfg.step_s)
-        if frozen is not None:
-            s.attitude[frozen] = q0
+        kicks, noise = d.kicks(), d.motor_noise()
+        hits = quadrotor_kernel.step(
+            s.attitude, v_sp, estimate.velocity(), self.velocity_pid, self.z, self._yaw_sp_plus_pi, s.position,
+            s.velocity, s.acceleration, s.body_rate, d.gust, self._zeros3 if kicks is None else kicks, d.wind_mean,
+            self._zeros4 if noise is None else noise, v.R0, self._angles, self._dv, self._wind, plan.level, plan.off,
+            plan.frozen, plan.live, plan.f_high_each, self._margin, self._hits, *self._kernel_args)
+        for i, j in self._hits[:hits]:
+            self._crash(int(i), "collision")
+            self._crash(int(j), "collision")
         self._finish(plan)
 
     def _finish(self, plan: _Plan) -> None:
@@ -296,7 +284,7 @@ class QuadrotorDynamics:
         key = (self.state.status_version, self._plan_version)
         if self._plan is None or key != self._plan_key or now >= self._plan.until:
             self._plan, self._plan_key = self._make_plan(now), key
-            self._pair_margin = -np.inf  # who counts in the pairs may have changed
+            self._pair_margin = self._margin[0] = -np.inf  # who counts in the pairs may have changed
         return self._plan
 
     def _make_plan(self, now: float) -> _Plan:

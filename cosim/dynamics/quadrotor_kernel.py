@@ -1,14 +1,15 @@
-"""Compiled per-drone loop of one quadrotor step, equal to the NumPy path to rounding.
+"""Compiled quadrotor step (numba), equal to the NumPy path of ``QuadrotorDynamics.step`` to rounding.
 
-:meth:`cosim.dynamics.quadrotor.QuadrotorDynamics.step` is the reference: at a
-handful of drones its cost is the ~60 NumPy calls per 10 ms step, not the
-arithmetic. :func:`controlled_dv` does the same maths drone by drone (velocity
-PID, attitude error, the 500 Hz ticks with their saturation, thrust, drag,
-gravity) and :func:`integrate` the end of the step (attitude turn, position,
-velocity). The roles of drones that do not fly (setpoints, levelling, motors
-off, frozen) are set and applied around them as in the reference; the random
-draws and the pairwise terms stay in NumPy. Tested against the reference in
-``tests/test_quadrotor.py``.
+The NumPy path is the reference: at a handful of drones its cost is the ~60
+NumPy calls per 10 ms step, not the arithmetic. :func:`step` does the whole step
+in one call, drone by drone: the gusts, the velocity PID, tilt and yaw errors,
+the 500 Hz ticks with their saturation (the tick maps as sparse columns, summed
+in row order, so the numbers are those of the dense products), thrust, drag,
+gravity, collisions and downwash between live drones, and the end of the step
+(attitude turn, position, velocity), for every role (levelling, motors off,
+frozen). The random draws stay in NumPy (the caller passes this step's rows);
+ground contact and flips are left to the caller. Tested against the reference
+in ``tests/test_quadrotor.py``.
 """
 
 from __future__ import annotations
@@ -20,77 +21,99 @@ import numpy as np
 from cosim.estimation.kernels import rotation_into
 from cosim.jit import AVAILABLE, jit
 
-__all__ = ["AVAILABLE", "controlled_dv", "integrate"]
+__all__ = ["AVAILABLE", "step"]
+
+
+# Indices into the stacks of :func:`sparse_maps`: the fast-state maps, then the motor-command maps.
+STEP, FIRST, TICK, REST = 0, 1, 2, 2  # rest[r] (r = 1 .. ticks) is entry REST + r
+COMMANDS, COMMAND, REST_COMMANDS = 0, 1, 1  # rest_commands[r] is entry REST_COMMANDS + r
+
+
+def sparse_maps(maps: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Matrices (width, k_i) as padded column lists: rows (m, k, nnz), values (m, k, nnz), counts (m, k).
+
+    Most entries of the tick maps are zero; summing only the others, in row
+    order, gives the same numbers as the dense product.
+    """
+    cols = max(m.shape[1] for m in maps)
+    width = max(int((m[:, c] != 0.0).sum()) for m in maps for c in range(m.shape[1]))
+    rows = np.zeros((len(maps), cols, width), dtype=np.int64)
+    values = np.zeros((len(maps), cols, width))
+    counts = np.zeros((len(maps), cols), dtype=np.int64)
+    for i, m in enumerate(maps):
+        for c in range(m.shape[1]):
+            nz = np.flatnonzero(m[:, c])
+            rows[i, c, :nz.size], values[i, c, :nz.size], counts[i, c] = nz, m[nz, c], nz.size
+    return rows, values, counts
 
 
 @jit
-def _advance_ticks(z: np.ndarray, step: np.ndarray, commands: np.ndarray, first: np.ndarray, tick: np.ndarray,
-                   command: np.ndarray, rest: np.ndarray, rest_commands: np.ndarray, ticks: int, f_high: float,
-                   f_cmd0: int, buf: np.ndarray, u: np.ndarray) -> None:
-    """:func:`cosim.dynamics.controller.run_ticks` for one drone's fast state ``z`` (width,), in place."""
-    width = z.shape[0]
-    if _free(z, commands, 4 * ticks, f_high, u):
-        _times(z, step, buf)
+def _advance_ticks(z: np.ndarray, rows: np.ndarray, values: np.ndarray, counts: np.ndarray, c_rows: np.ndarray,
+                   c_values: np.ndarray, c_counts: np.ndarray, ticks: int, f_high: float, f_cmd0: int,
+                   buf: np.ndarray) -> None:
+    """:func:`cosim.dynamics.controller.run_ticks` for one drone's fast state ``z`` (width,), in place.
+
+    ``rows, values, counts`` are the fast-state maps and ``c_*`` the command maps of :func:`sparse_maps`.
+    """
+    if _free(z, c_rows, c_values, c_counts, COMMANDS, 4 * ticks, f_high):
+        _times(z, rows, values, counts, STEP, buf)
         return
-    _times(z, first, buf)
+    _times(z, rows, values, counts, FIRST, buf)
     for left in range(ticks - 1, -1, -1):
         for c in range(4):
-            acc = 0.0
-            for k in range(width):
-                acc += z[k] * command[k, c]
-            z[f_cmd0 + c] = min(max(acc, 0.0), f_high)
-        _times(z, tick, buf)
-        if left and _free(z, rest_commands[left], 4 * left, f_high, u):
-            _times(z, rest[left], buf)
+            z[f_cmd0 + c] = min(max(_dot(z, c_rows, c_values, c_counts, COMMAND, c), 0.0), f_high)
+        _times(z, rows, values, counts, TICK, buf)
+        if left and _free(z, c_rows, c_values, c_counts, REST_COMMANDS + left, 4 * left, f_high):
+            _times(z, rows, values, counts, REST + left, buf)
             return
 
 
 @jit
-def _free(z: np.ndarray, commands: np.ndarray, k: int, f_high: float, u: np.ndarray) -> bool:
-    """Whether every motor command ``z @ commands[:, :k]`` lies in [0, f_high]."""
+def _dot(z: np.ndarray, rows: np.ndarray, values: np.ndarray, counts: np.ndarray, m: int, c: int) -> float:
+    """``z @ A[:, c]`` for the sparse map ``m`` of a stack."""
+    acc = 0.0
+    for k in range(counts[m, c]):
+        acc += z[rows[m, c, k]] * values[m, c, k]
+    return acc
+
+
+@jit
+def _free(z: np.ndarray, rows: np.ndarray, values: np.ndarray, counts: np.ndarray, m: int, k: int,
+          f_high: float) -> bool:
+    """Whether every motor command ``z @ commands[:, :k]`` (map ``m`` of the command stack) lies in [0, f_high]."""
     for c in range(k):
-        acc = 0.0
-        for r in range(z.shape[0]):
-            acc += z[r] * commands[r, c]
+        acc = _dot(z, rows, values, counts, m, c)
         if acc < 0.0 or acc > f_high:
             return False
     return True
 
 
 @jit
-def _times(z: np.ndarray, A: np.ndarray, buf: np.ndarray) -> None:
-    """``z = z @ A`` in place (``buf`` is scratch of the same length)."""
-    width = z.shape[0]
-    for c in range(width):
-        acc = 0.0
-        for r in range(width):
-            acc += z[r] * A[r, c]
-        buf[c] = acc
+def _times(z: np.ndarray, rows: np.ndarray, values: np.ndarray, counts: np.ndarray, m: int, buf: np.ndarray) -> None:
+    """``z = z @ A`` in place for the sparse square map ``m`` of a stack (``buf``: scratch of z's length)."""
+    for c in range(z.shape[0]):
+        buf[c] = _dot(z, rows, values, counts, m, c)
     z[:] = buf
 
 
 @jit
-def controlled_dv(q: np.ndarray, v_sp: np.ndarray, v_est: np.ndarray, pid: np.ndarray, z: np.ndarray,
-                  yaw_sp_plus_pi: np.ndarray, velocity: np.ndarray, wind: np.ndarray, motor_noise: np.ndarray,
-                  R0: np.ndarray, angles: np.ndarray, dv: np.ndarray, level: np.ndarray, off: np.ndarray,
-                  f_high: np.ndarray, dt: float, kp: np.ndarray, ki: np.ndarray,
-                  out_low: np.ndarray, out_high: np.ndarray, thrust_base: float, gyro_coef: np.ndarray,
-                  step: np.ndarray, commands: np.ndarray, first: np.ndarray, tick: np.ndarray,
-                  command: np.ndarray, rest: np.ndarray, rest_commands: np.ndarray, ticks: int,
-                  i_low: np.ndarray, i_high: np.ndarray, inv_dt_mass: float, inv_mass: float, drag_dv: np.ndarray,
-                  gravity_dv: float) -> None:
-    """The controlled part of a step for every drone: fills ``R0`` (n, 3, 3), ``angles`` (n, 3), ``dv`` (n, 3).
+def _control(q: np.ndarray, v_sp: np.ndarray, v_est: np.ndarray, pid: np.ndarray, z: np.ndarray,
+             yaw_sp_plus_pi: np.ndarray, velocity: np.ndarray, wind: np.ndarray, motor_noise: np.ndarray,
+             R0: np.ndarray, angles: np.ndarray, dv: np.ndarray, level: np.ndarray, off: np.ndarray,
+             frozen: np.ndarray, f_high: np.ndarray, dt: float, kp: np.ndarray, ki: np.ndarray, out_low: np.ndarray,
+             out_high: np.ndarray, thrust_base: float, gyro_coef: np.ndarray, rows: np.ndarray, values: np.ndarray,
+             counts: np.ndarray, c_rows: np.ndarray, c_values: np.ndarray, c_counts: np.ndarray,
+             ticks: int, i_low: np.ndarray, i_high: np.ndarray, inv_dt_mass: float, inv_mass: float,
+             drag_dv: np.ndarray, gravity_dv: float) -> None:
+    """The controlled part of the step: fills ``R0``, ``angles``, ``dv``; advances ``pid`` and ``z``.
 
-    Advances ``pid`` (n, 6) and the fast state ``z`` (n, 37) in place; ``motor_noise``
-    (n, 4) multiplies the motor thrusts first (zeros: none). Drones in ``level`` (n,)
-    get no tilt setpoint, those in ``off`` no thrust setpoint; ``f_high`` (n,) are the
-    motor limits, N. Column numbers are those of :data:`cosim.dynamics.rigid_body.LAYOUT`.
+    Frozen (absent) drones only advance their velocity PID, as in the reference
+    (which restores the rest); their ``dv`` is zero.
     """
-    n = q.shape[0]
-    width = z.shape[1]
-    buf = np.empty(width)
+    buf = np.empty(z.shape[1])
     u = np.empty(3)
-    for i in range(n):
+    f_cmd0 = z.shape[1] - 4
+    for i in range(q.shape[0]):
         R = R0[i]
         rotation_into(q[i], R)
         roll = math.atan2(R[2, 1], R[2, 2])
@@ -102,6 +125,9 @@ def controlled_dv(q: np.ndarray, v_sp: np.ndarray, v_est: np.ndarray, pid: np.nd
             pid[i, c] = v_sp[i, c] - v_est[i, c]
             pid[i, 3 + c] += dt * pid[i, c]
             u[c] = kp[c] * pid[i, c] + ki[c] * pid[i, 3 + c]
+        if frozen[i]:
+            dv[i, 0] = dv[i, 1] = dv[i, 2] = 0.0
+            continue
         cy, sy = math.cos(yaw), math.cos(yaw - 0.5 * math.pi)
         ux, uy = u[0], u[1]
         u[0], u[1] = ux * sy - uy * cy, ux * cy + uy * sy
@@ -121,7 +147,7 @@ def controlled_dv(q: np.ndarray, v_sp: np.ndarray, v_est: np.ndarray, pid: np.nd
         zi[30], zi[31], zi[32] = gyro_coef[0] * w1 * w2, gyro_coef[1] * w2 * w0, gyro_coef[2] * w0 * w1
         for m in range(4):
             zi[18 + m] += zi[18 + m] * motor_noise[i, m]
-        _advance_ticks(zi, step, commands, first, tick, command, rest, rest_commands, ticks, f_high[i], 33, buf, u)
+        _advance_ticks(zi, rows, values, counts, c_rows, c_values, c_counts, ticks, f_high[i], f_cmd0, buf)
         for k in range(6):
             zi[9 + k] = min(max(zi[9 + k], i_low[k]), i_high[k])
         impulse = zi[28]
@@ -134,20 +160,116 @@ def controlled_dv(q: np.ndarray, v_sp: np.ndarray, v_est: np.ndarray, pid: np.nd
 
 
 @jit
-def integrate(q: np.ndarray, phi: np.ndarray, dv: np.ndarray, position: np.ndarray, velocity: np.ndarray,
-              acceleration: np.ndarray, body_rate: np.ndarray, omega: np.ndarray, dt: float) -> None:
-    """End of the step, in place: turn ``q`` by ``phi`` (rotate_by_increment), then position and velocity."""
+def _pairs(position: np.ndarray, velocity: np.ndarray, z: np.ndarray, live: np.ndarray, dv: np.ndarray,
+           margin: np.ndarray, hits: np.ndarray, dt: float, collide2: float, rotor: float, tan_cone: float,
+           downwash_gain: float, downwash_dv: float) -> int:
+    """``QuadrotorDynamics._pairs``: downwash into ``dv``; returns the number of colliding pairs, written to ``hits``.
+
+    ``margin`` (1,) is the lower bound on the gap to any reach (carried between
+    steps); ``hits`` (n (n - 1) / 2, 2) receives the colliding pairs (i < j) in
+    row-major order, as ``np.argwhere`` gives them.
+    """
+    n = position.shape[0]
+    top_speed = 0.0
+    z_low, z_high = math.inf, -math.inf
+    for i in range(n):
+        for k in range(3):
+            top_speed = max(top_speed, abs(velocity[i, k]))
+        z_low, z_high = min(z_low, position[i, 2]), max(z_high, position[i, 2])
+    margin[0] -= 2.0 * (1.0 + tan_cone) * (top_speed * math.sqrt(3.0)) * dt
+    if margin[0] > 0.0:
+        return 0
+    near2 = math.inf
+    count = 0
+    for i in range(n):
+        if not live[i]:
+            continue
+        for j in range(n):
+            if j == i or not live[j]:
+                continue
+            dx, dy = position[j, 0] - position[i, 0], position[j, 1] - position[i, 1]
+            dxy2 = dx * dx + dy * dy
+            near2 = min(near2, dxy2)
+            dz = position[j, 2] - position[i, 2]
+            if j > i and dxy2 + dz * dz < collide2:
+                hits[count, 0], hits[count, 1] = i, j
+                count += 1
+    cone = rotor + max(z_high - z_low, 0.0) * tan_cone
+    if downwash_gain > 0.0 and near2 < cone * cone:
+        for i in range(n):
+            if not live[i]:
+                continue
+            acc = 0.0
+            for j in range(n):
+                dz = position[j, 2] - position[i, 2]
+                if j == i or not live[j] or not dz > 0.0:
+                    continue
+                dx, dy = position[j, 0] - position[i, 0], position[j, 1] - position[i, 1]
+                radius = rotor + dz * tan_cone
+                if dx * dx + dy * dy < radius * radius:
+                    acc += (rotor / radius) ** 2 * (z[j, 18] + z[j, 19] + z[j, 20] + z[j, 21])
+            dv[i, 2] -= downwash_gain * acc * downwash_dv
+    margin[0] = math.sqrt(near2) - max(cone if downwash_gain > 0.0 else 0.0, math.sqrt(collide2))
+    return count
+
+
+@jit
+def step(q: np.ndarray, v_sp: np.ndarray, v_est: np.ndarray, pid: np.ndarray, z: np.ndarray,
+         yaw_sp_plus_pi: np.ndarray, position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray,
+         body_rate: np.ndarray, gust: np.ndarray, kick: np.ndarray, wind_mean: np.ndarray, motor_noise: np.ndarray,
+         R0: np.ndarray, angles: np.ndarray, dv: np.ndarray, wind: np.ndarray, level: np.ndarray, off: np.ndarray,
+         frozen: np.ndarray, live: np.ndarray, f_high: np.ndarray, margin: np.ndarray, hits: np.ndarray,
+         decay: float, dt: float, kp: np.ndarray, ki: np.ndarray, out_low: np.ndarray, out_high: np.ndarray,
+         thrust_base: float, gyro_coef: np.ndarray, rows: np.ndarray, values: np.ndarray, counts: np.ndarray,
+         c_rows: np.ndarray, c_values: np.ndarray, c_counts: np.ndarray, ticks: int,
+         i_low: np.ndarray, i_high: np.ndarray, inv_dt_mass: float, inv_mass: float, drag_dv: np.ndarray,
+         gravity_dv: float, collide2: float, rotor: float, tan_cone: float, downwash_gain: float,
+         downwash_dv: float) -> int:
+    """One whole step of every drone, in place; returns the number of colliding pairs (in ``hits``).
+
+    As ``QuadrotorDynamics.step`` on the NumPy path: the gusts (Ornstein-Uhlenbeck,
+    ``gust = decay gust + kick``), the controlled part (:func:`_control`), the pairs
+    (:func:`_pairs`), motors-off drones forgetting their controller state, and the
+    end of the step (:func:`_integrate`). Ground contact and flips are left to the
+    caller (they need the NumPy reference's bookkeeping and are rare).
+    """
+    n = q.shape[0]
+    for i in range(n):
+        for k in range(3):
+            gust[i, k] = gust[i, k] * decay + kick[i, k]
+            wind[i, k] = wind_mean[k] + gust[i, k]
+    _control(q, v_sp, v_est, pid, z, yaw_sp_plus_pi, velocity, wind, motor_noise, R0, angles, dv, level, off, frozen,
+             f_high, dt, kp, ki, out_low, out_high, thrust_base, gyro_coef, rows, values, counts, c_rows, c_values,
+             c_counts, ticks, i_low, i_high, inv_dt_mass, inv_mass, drag_dv, gravity_dv)
+    count = 0
+    if n > 1:
+        count = _pairs(position, velocity, z, live, dv, margin, hits, dt, collide2, rotor, tan_cone, downwash_gain,
+                       downwash_dv)
+    for i in range(n):
+        if off[i]:
+            z[i, :15] = 0.0  # errors, previous errors and integrators
+            pid[i, :] = 0.0
+    _integrate(q, z, dv, position, velocity, acceleration, body_rate, frozen, dt)
+    return count
+
+
+@jit
+def _integrate(q: np.ndarray, z: np.ndarray, dv: np.ndarray, position: np.ndarray, velocity: np.ndarray,
+               acceleration: np.ndarray, body_rate: np.ndarray, frozen: np.ndarray, dt: float) -> None:
+    """End of the step, in place: turn ``q`` by the step's ``phi`` (rotate_by_increment; not the
+    frozen drones), then position and velocity; the body rates from ``z``."""
     for i in range(q.shape[0]):
-        w, x, y, zq = q[i, 0], q[i, 1], q[i, 2], q[i, 3]
-        px, py, pz = phi[i, 0], phi[i, 1], phi[i, 2]
-        a = w - 0.5 * (x * px + y * py + zq * pz)
-        b = x + 0.5 * (w * px + y * pz - zq * py)
-        c = y + 0.5 * (w * py + zq * px - x * pz)
-        d = zq + 0.5 * (w * pz + x * py - y * px)
-        norm = math.sqrt(a * a + b * b + c * c + d * d)
-        q[i, 0], q[i, 1], q[i, 2], q[i, 3] = a / norm, b / norm, c / norm, d / norm
+        if not frozen[i]:
+            w, x, y, zq = q[i, 0], q[i, 1], q[i, 2], q[i, 3]
+            px, py, pz = z[i, 22], z[i, 23], z[i, 24]
+            a = w - 0.5 * (x * px + y * py + zq * pz)
+            b = x + 0.5 * (w * px + y * pz - zq * py)
+            c = y + 0.5 * (w * py + zq * px - x * pz)
+            d = zq + 0.5 * (w * pz + x * py - y * px)
+            norm = math.sqrt(a * a + b * b + c * c + d * d)
+            q[i, 0], q[i, 1], q[i, 2], q[i, 3] = a / norm, b / norm, c / norm, d / norm
         for k in range(3):
             acceleration[i, k] = dv[i, k] * (1.0 / dt)
             position[i, k] += dt * (velocity[i, k] + 0.5 * dv[i, k])
             velocity[i, k] += dv[i, k]
-            body_rate[i, k] = omega[i, k]
+            body_rate[i, k] = z[i, 15 + k]
