@@ -8,8 +8,10 @@ runs what happens at t = 0, so that its file holds the initial state.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import cast
 
 import simpy
+from simpy.events import Event, Timeout
 
 
 def call_every(env: simpy.Environment, period_s: float, action: Callable[[float], None]) -> None:
@@ -23,11 +25,12 @@ def call_every(env: simpy.Environment, period_s: float, action: Callable[[float]
     if not period_s > 0:
         raise ValueError(f"period_s must be > 0, got {period_s!r}")
 
-    def tick(k: int) -> None:
+    def tick(event: Event) -> None:  # the event's value is the step count k: t = k T
+        k = cast(int, event.value) + 1
         action(env.now)
-        env.timeout((k + 1) * period_s - env.now).callbacks.append(lambda _ev: tick(k + 1))
+        Timeout(env, k * period_s - env.now, k).callbacks.append(tick)
 
-    env.timeout(0.0).callbacks.append(lambda _ev: tick(0))
+    Timeout(env, 0.0, 0).callbacks.append(tick)
 
 
 def run_until(env: simpy.Environment, until_s: float) -> None:

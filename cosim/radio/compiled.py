@@ -108,25 +108,25 @@ class CompiledMedium(MediumBase):
         deaf = self._deaf[len(payload)]
         frame = Frame(self._n_frames, sender, now, now + self._ramp, now + deaf, payload)
         self._n_frames += 1
-        if self._I[kernels.N_FREE, -1] == 0:
-            self._grow()
         cand = _EVERYONE if self._cull is None else self._candidates(sender)
         slot = kernels.transmit(state.position, cand, self._F, self._I, self._R, sender, now, deaf)
+        if slot < 0:  # no free slot: more frames on air at once than ever before
+            self._grow()
+            slot = kernels.transmit(state.position, cand, self._F, self._I, self._R, sender, now, deaf)
         self._frames[slot] = frame
         Timeout(self._env, deaf, slot).callbacks.append(self._end_cb)
         return frame
 
     def _grow(self) -> None:
-        """Twice the slots (more frames on air at once than ever before)."""
+        """Twice the slots."""
         self._F, self._I, self._R = kernels.grown(self._F, self._I, self._R)
         self._frames.extend([None] * len(self._frames))
 
     def _end(self, event: Event) -> None:
         """End event of one frame: its outcomes in one kernel call, then the listeners."""
-        slot = cast(int, event.value)
+        slot: int = event.value
         u = self._draws.next() if self._loss > 0.0 else _NO_DRAWS
-        out = kernels.end(self._state.status, u, self._F, self._I, self._R, slot)
-        frame = self._frames[slot]
-        self._frames[slot] = None
+        out = np.empty(self._n, dtype=np.int8)
+        kernels.end(self._state.status, u, self._F, self._I, self._R, slot, out)
         self._n_ended += 1
-        self._report(cast(Frame, frame), out)
+        self._report(cast(Frame, self._frames[slot]), out)  # the slot's frame stays until the slot is reused

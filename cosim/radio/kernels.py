@@ -73,11 +73,6 @@ def n_overlaps(I: Int64Array) -> int:
     return int(I[N_OVERLAPS, I.shape[1] - 1])
 
 
-def n_free(I: Int64Array) -> int:
-    """Free slots."""
-    return int(I[N_FREE, I.shape[1] - 1])
-
-
 @jit
 def _audible_row(pos: FloatArray, sender: int, range2: float, cand: Int64Array, row: Int8Array) -> None:
     """``row[r] = 1`` where ``(dx dx + dy dy) + dz dz <= range2`` (over ``cand`` only, if it is not empty)."""
@@ -124,9 +119,11 @@ def transmit(
     """Put a new frame on air: its audible row, and the overlap marks against every frame still on air.
 
     ``cand``: the receivers to test (empty: every agent). ``deaf``: ramp-up
-    plus airtime, s. Needs a free slot. Returns the frame's slot.
+    plus airtime, s. Returns the frame's slot, or -1 (and changes nothing) if no slot is free.
     """
     cap = R.shape[1]
+    if I[N_FREE, cap] == 0:
+        return -1
     t_request, t_start, t_end = now, now + F[cap, P_RAMP], now + deaf  # the Frame's own float sums
     free = I[N_FREE, cap] - 1
     g = I[FREE_ROW, free]
@@ -154,14 +151,16 @@ def transmit(
 
 
 @jit
-def end(status: Int8Array, u: FloatArray, F: FloatArray, I: Int64Array, R: Int8Array, g: int) -> Int8Array:
-    """Outcomes of the frame in slot ``g`` at its end (a new array, shape (n,)), and its slot freed.
+def end(
+    status: Int8Array, u: FloatArray, F: FloatArray, I: Int64Array, R: Int8Array, g: int, out: Int8Array
+) -> None:
+    """Outcomes of the frame in slot ``g`` at its end into ``out`` (shape (n,)), and its slot freed.
 
     ``u``: the frame's loss uniforms, shape (n,), read only if the loss probability is > 0.
+    (``out`` comes from the caller: returning a new array would cost more than the call.)
     """
     cap, n = R.shape[1], R.shape[2]
     p_loss = F[cap, P_LOSS]
-    out = np.empty(n, dtype=np.int8)
     row, marks, marked = R[0, g], R[1, g], I[MARKED_ROW, g] != 0
     for r in range(n):
         o = _DELIVERED if status[r] == _FLYING else _DOWN
@@ -182,4 +181,3 @@ def end(status: Int8Array, u: FloatArray, F: FloatArray, I: Int64Array, R: Int8A
     I[N_ON_AIR, cap] = n_on - 1
     I[FREE_ROW, I[N_FREE, cap]] = g
     I[N_FREE, cap] += 1
-    return out
