@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import pytest
 import simpy
 
@@ -18,16 +20,26 @@ def test_call_every_runs_at_exact_multiples_of_the_period() -> None:
     assert times == [k * 0.01 for k in range(1000)]
 
 
-def test_call_every_keeps_scheduling_order_between_periodic_actions() -> None:
-    """Two periodic actions due at the same instants run in the order they were set up, at every instant."""
+def _reference_call_every(env: simpy.Environment, period_s: float, action: Callable[[float], None]) -> None:
+    """The plain form: a process-free chain of timeouts, step k scheduled from step k - 1."""
+    def tick(k: int) -> None:
+        action(env.now)
+        env.timeout((k + 1) * period_s - env.now).callbacks.append(lambda _ev: tick(k + 1))
+
+    env.timeout(0.0).callbacks.append(lambda _ev: tick(0))
+
+
+@pytest.mark.parametrize("schedule", [call_every, _reference_call_every])
+def test_simultaneous_periodic_actions_run_in_scheduling_order(schedule: Callable[..., None]) -> None:
+    """At a shared instant the step scheduled first runs first: at t = 0 in set-up order; at 0.5 the slow
+    action's step (scheduled at 0) before the fast one's (scheduled at 0.25). Both forms agree."""
     env = simpy.Environment()
     log: list[tuple[float, str]] = []
-    call_every(env, 0.25, lambda t: log.append((t, "a")))
-    call_every(env, 0.5, lambda t: log.append((t, "b")))
+    schedule(env, 0.25, lambda t: log.append((t, "fast")))
+    schedule(env, 0.5, lambda t: log.append((t, "slow")))
     run_until(env, 2.0)
-    shared = [name for t, name in log if t in (0.0, 0.5, 1.0, 1.5)]
-    assert shared == ["a", "b"] * 4
-    assert [t for t, name in log if name == "a"] == [k * 0.25 for k in range(8)]
+    assert [name for t, name in log if t in (0.0, 0.5, 1.0, 1.5)] == ["fast", "slow"] + ["slow", "fast"] * 3
+    assert [t for t, name in log if name == "fast"] == [k * 0.25 for k in range(8)]
 
 
 def test_zero_length_run_still_runs_time_zero() -> None:
