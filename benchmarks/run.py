@@ -40,7 +40,7 @@ FULL_NODES, FULL_NODES_QUICK = (16, 100), (16,)
 SWARM_SIM_S, QUICK_SIM_S = 60.0, 10.0
 DENSITY_PER_M2 = 1e-4  # range-limited swarms: ~10 drones within the 177 m range, at every N
 ONE_DOMAIN_BOX_M = 30.0  # every pair in range
-FIDELITIES = ("physical", "reference", "ideal")
+FIDELITIES = ("physical", "physical numpy", "reference", "ideal")  # physical: the compiled medium (with numba)
 OUTCOME_KEYS = ("frames", "outcome_counts", "outcome_digest")  # must agree between fast and reference
 SHORT_REPEATS = 5  # the sub-second cases (import, n5_quincunx) run this often; the median is reported
 PEER_AIRTIME_S = (32 + 11 + 6) * 8 / 250e3  # ns-3 / SimPy peers: 1.568 ms
@@ -255,6 +255,11 @@ def ratio_lines(records: list[Record]) -> list[str]:
                        f"({ref['cpu_s']:.2f} / {fast['cpu_s']:.3f} CPU-s); outcomes "
                        f"{'identical' if same else 'DIFFER'}; delivery ratio {fast['delivery_ratio']:.4f} "
                        f"(fast) / {ref['delivery_ratio']:.4f} (reference).")
+        numpy_medium = find(records, "broadcast", n, "physical numpy")
+        if fast is not None and numpy_medium is not None:
+            out.append(f"N = {n}: medium code {fast.get('medium_code', '?')} vs numpy: "
+                       f"{numpy_medium['cpu_s'] / fast['cpu_s']:.2f}x less CPU ({numpy_medium['cpu_s']:.3f} / "
+                       f"{fast['cpu_s']:.3f} CPU-s), kernel load {fast.get('kernel_load_cpu_s', 0.0):.2f} CPU-s apart.")
         for model in ("aloha", "simple"):
             peer = find(records, "broadcast", n, f"ns-3 {model}")
             if fast is not None and peer is not None:
@@ -266,15 +271,17 @@ def ratio_lines(records: list[Record]) -> list[str]:
 
 
 def check_outcomes(records: list[Record]) -> list[str]:
-    """Problems where the fast and the reference medium disagree (they must not)."""
+    """Problems where the fast (compiled), the NumPy and the reference medium disagree (they must not)."""
     problems = []
     for n in NODES:
-        fast, ref = find(records, "broadcast", n, "physical"), find(records, "broadcast", n, "reference")
-        if fast is None or ref is None:
-            continue
-        for key in OUTCOME_KEYS:
-            if fast[key] != ref[key]:
-                problems.append(f"N = {n}: {key} differs: physical {fast[key]} vs reference {ref[key]}")
+        fast = find(records, "broadcast", n, "physical")
+        for other in ("physical numpy", "reference"):
+            ref = find(records, "broadcast", n, other)
+            if fast is None or ref is None:
+                continue
+            for key in OUTCOME_KEYS:
+                if fast[key] != ref[key]:
+                    problems.append(f"N = {n}: {key} differs: physical {fast[key]} vs {other} {ref[key]}")
     return problems
 
 

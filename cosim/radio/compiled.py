@@ -109,10 +109,11 @@ class CompiledMedium(MediumBase):
         frame = Frame(self._n_frames, sender, now, now + self._ramp, now + deaf, payload)
         self._n_frames += 1
         cand = _EVERYONE if self._cull is None else self._candidates(sender)
-        slot = kernels.transmit(state.position, cand, self._F, self._I, self._R, sender, now, deaf)
+        t = float(now)  # env.now is the int 0 until time first advances: one kernel signature, not two
+        slot = kernels.transmit(state.position, cand, self._F, self._I, self._R, sender, t, deaf)
         if slot < 0:  # no free slot: more frames on air at once than ever before
             self._grow()
-            slot = kernels.transmit(state.position, cand, self._F, self._I, self._R, sender, now, deaf)
+            slot = kernels.transmit(state.position, cand, self._F, self._I, self._R, sender, t, deaf)
         self._frames[slot] = frame
         Timeout(self._env, deaf, slot).callbacks.append(self._end_cb)
         return frame
