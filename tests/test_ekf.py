@@ -14,6 +14,7 @@ from cosim.config.estimation import ImuConfig, LighthouseConfig
 from cosim.config.models import SimConfig
 from cosim.estimation.ekf import (ATT, POS, VEL, EkfParams, ReferenceEkf, joint_update, linearize, predict,
                                   propagate, transition_matrix)
+from cosim.estimation.draws import Draws
 from cosim.estimation.imu import Imu, quat_exp, quat_multiply, rotation, skew, specific_force
 from cosim.estimation.lighthouse import (GATE_WINDOW_MIN, BaseStation, deck_sensors, gate_batch, sensor_positions,
                                          sweep_angles, to_rotor_frame)
@@ -453,3 +454,24 @@ def test_swarm_with_events_runs_on_the_estimator(tmp_path: Path) -> None:
     error = ds["position_est"].values[joined] - ds["position"].values[joined]
     assert np.sqrt((error[:, cf9] ** 2).sum(axis=1).mean()) < 0.01  # reset at its spot, then tracked
     assert ds["fused_angles"].values[-1, ds["agent"].values.tolist().index("cf2")] == 0  # failed: not updated
+
+
+def test_block_draws_are_the_reference_calls_in_order() -> None:
+    """A block read in pieces gives the numbers of one call per piece (what the compiled tick relies on).
+
+    The reference draws ``normal(0, std, k)`` and ``random(k)``; the kernel reads
+    standard normals and scales them by ``std`` itself.
+    """
+    std = 1e-3
+    for kind in ("standard_normal", "random"):
+        calls, block = np.random.default_rng(7), np.random.default_rng(7)
+        draws = Draws(getattr(block, kind), 50)
+        for k in (12, 40, 7, 64, 3, 120):  # across refills, some larger than the block
+            draws.reserve(k)
+            start = int(draws.at[0])
+            got = draws.values[start:start + k]
+            draws.at[0] += k
+            if kind == "random":
+                np.testing.assert_array_equal(got, calls.random(k))
+            else:
+                np.testing.assert_array_equal(std * got, calls.normal(0.0, std, k))

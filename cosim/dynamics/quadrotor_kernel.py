@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from cosim.estimation.kernels import rotation_into
+from cosim.estimation.filter_kernels import rotation_into
 from cosim.jit import AVAILABLE, jit
 
 __all__ = ["AVAILABLE", "step"]

@@ -1,14 +1,17 @@
-"""Compiled per-drone loops of the Lighthouse EKF tick, equal to the NumPy reference to rounding.
+"""Compiled Lighthouse EKF tick (numba), equal to the NumPy reference to rounding.
 
 The NumPy functions of :mod:`cosim.estimation.ekf` and
 :mod:`cosim.estimation.lighthouse` are the reference: at a handful of drones
-their cost is the ~100 NumPy calls per tick, not the arithmetic. These
-kernels do the same maths drone by drone in one compiled call (numba) and are
-tested against the reference (``tests/test_ekf.py``). Random draws stay in
-NumPy, in the reference's order, so both paths consume the same streams.
+their cost is the ~100 NumPy calls per tick, not the arithmetic. :func:`tick`
+does a whole tick of every drone in one call: the IMU sample, every sweep due
+(visibility, the firmware's throttle, the deck's angles, the outlier gate, one
+joint update) and the prediction (:mod:`cosim.estimation.filter_kernels`). The
+random numbers are NumPy's, drawn a block at a time
+(:class:`cosim.estimation.draws.Draws`): the same numbers in the same order as
+the reference's calls. Tested against the reference (``tests/test_ekf.py``).
 
-When numba is not installed, :data:`AVAILABLE` is False and the estimator
-uses the reference.
+When numba is not installed, :data:`cosim.jit.AVAILABLE` is False and the
+estimator uses the reference.
 """
 
 from __future__ import annotations
@@ -17,163 +20,8 @@ import math
 
 import numpy as np
 
+from cosim.estimation.filter_kernels import imu_sample, joint_update, predict
 from cosim.jit import jit
-
-
-@jit
-def _quat_mul(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
-    """Hamilton product ``a (x) b`` of (4,) quaternions into ``out`` (may not alias)."""
-    out[0] = a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3]
-    out[1] = a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2]
-    out[2] = a[0] * b[2] + a[2] * b[0] + a[3] * b[1] - a[1] * b[3]
-    out[3] = a[0] * b[3] + a[3] * b[0] + a[1] * b[2] - a[2] * b[1]
-
-
-@jit
-def _quat_exp(t0: float, t1: float, t2: float, out: np.ndarray) -> None:
-    """Unit quaternion of the rotation vector (t0, t1, t2), as :func:`cosim.estimation.imu.quat_exp`."""
-    half = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2) * 0.5
-    h = max(half, 1e-300)
-    k = math.sin(h) / h * 0.5
-    out[0] = math.cos(half)
-    out[1], out[2], out[3] = t0 * k, t1 * k, t2 * k
-
-
-@jit
-def rotation_into(q: np.ndarray, R: np.ndarray) -> None:
-    """Rotation matrix (3, 3) of the unit quaternion ``q`` into ``R``."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    R[0, 0] = w * w + x * x - y * y - z * z
-    R[0, 1] = 2.0 * x * y - 2.0 * w * z
-    R[0, 2] = 2.0 * x * z + 2.0 * w * y
-    R[1, 0] = 2.0 * x * y + 2.0 * w * z
-    R[1, 1] = w * w - x * x + y * y - z * z
-    R[1, 2] = 2.0 * y * z - 2.0 * w * x
-    R[2, 0] = 2.0 * x * z - 2.0 * w * y
-    R[2, 1] = 2.0 * y * z + 2.0 * w * x
-    R[2, 2] = w * w - x * x - y * y + z * z
-
-
-@jit
-def _skew(v0: float, v1: float, v2: float, S: np.ndarray) -> None:
-    S[0, 0], S[0, 1], S[0, 2] = 0.0, -v2, v1
-    S[1, 0], S[1, 1], S[1, 2] = v2, 0.0, -v0
-    S[2, 0], S[2, 1], S[2, 2] = -v1, v0, 0.0
-
-
-@jit
-def predict(x: np.ndarray, P: np.ndarray, q: np.ndarray, R: np.ndarray, f: np.ndarray, omega: np.ndarray,
-            flying: np.ndarray, dt: float, gravity: float, Q: np.ndarray) -> None:
-    """:func:`cosim.estimation.ekf.predict` for the ``flying`` drones, in place on ``x, P, q, R``.
-
-    Shapes: x (n, 9), P (n, 9, 9), q (n, 4), R (n, 3, 3), f and omega (n, 3), flying (n,), Q (9,).
-    """
-    n = x.shape[0]
-    e = np.empty(4)
-    q0 = np.empty(4)
-    q1 = np.empty(4)
-    R1 = np.empty((3, 3))
-    F = np.empty((9, 9))
-    FP = np.empty((9, 9))
-    S = np.empty((3, 3))
-    A = np.empty((3, 3))
-    Fa = np.empty((9, 3))
-    for i in range(n):
-        if not flying[i]:
-            continue
-        d0, d1, d2 = x[i, 6], x[i, 7], x[i, 8]
-        folded = d0 != 0.0 or d1 != 0.0 or d2 != 0.0
-        if folded:
-            _quat_exp(d0, d1, d2, e)
-            _quat_mul(q[i], e, q0)
-        else:
-            q0[:] = q[i]
-        _quat_exp(omega[i, 0] * dt, omega[i, 1] * dt, omega[i, 2] * dt, e)
-        _quat_mul(q0, e, q1)
-        rotation_into(q1, R1)
-        a = np.empty(3)
-        for r in range(3):
-            a[r] = R1[r, 0] * f[i, 0] + R1[r, 1] * f[i, 1] + R1[r, 2] * f[i, 2]
-        a[2] -= gravity
-        for k in range(3):
-            x[i, k] += x[i, 3 + k] * dt + a[k] * (0.5 * dt * dt)
-            x[i, 3 + k] += a[k] * dt
-            x[i, 6 + k] = 0.0
-        q[i] = q1
-        R[i] = R1
-        # F: identity, dt on (pos, vel), -R [f]x (dt^2/2, dt) on (pos|vel, att), -[omega dt]x on (att, att)
-        F[:] = 0.0
-        for k in range(9):
-            F[k, k] = 1.0
-        for k in range(3):
-            F[k, 3 + k] = dt
-        _skew(-f[i, 0], -f[i, 1], -f[i, 2], S)
-        for r in range(3):
-            for c in range(3):
-                da = R1[r, 0] * S[0, c] + R1[r, 1] * S[1, c] + R1[r, 2] * S[2, c]
-                F[r, 6 + c] = da * (0.5 * dt * dt)
-                F[3 + r, 6 + c] = da * dt
-        _skew(omega[i, 0] * dt, omega[i, 1] * dt, omega[i, 2] * dt, S)
-        for r in range(3):
-            for c in range(3):
-                F[6 + r, 6 + c] -= S[r, c]
-        if folded:
-            _skew(0.5 * d0, 0.5 * d1, 0.5 * d2, S)
-            for r in range(3):
-                for c in range(3):
-                    A[r, c] = (1.0 if r == c else 0.0) - S[r, c] + 0.5 * (
-                        S[r, 0] * S[0, c] + S[r, 1] * S[1, c] + S[r, 2] * S[2, c])
-            for r in range(9):
-                for c in range(3):
-                    Fa[r, c] = F[r, 6] * A[0, c] + F[r, 7] * A[1, c] + F[r, 8] * A[2, c]
-            F[:, 6:] = Fa
-        Pi = P[i]
-        _product(F, Pi, FP)
-        _product(FP, F.T, Pi)
-        for k in range(9):
-            Pi[k, k] += Q[k]
-        _condition(Pi)
-
-
-@jit
-def _product(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
-    """``out = A @ B`` for small matrices (``out`` must not alias them)."""
-    for r in range(A.shape[0]):
-        for c in range(B.shape[1]):
-            acc = 0.0
-            for k in range(A.shape[1]):
-                acc += A[r, k] * B[k, c]
-            out[r, c] = acc
-
-
-@jit
-def _condition(P: np.ndarray) -> None:
-    """Symmetrise, bound by 100 and floor the variances at 1e-6, in place (9, 9)."""
-    for r in range(9):
-        for c in range(r, 9):
-            v = min(0.5 * (P[r, c] + P[c, r]), 100.0)
-            P[r, c] = v
-            P[c, r] = v
-        P[r, r] = max(P[r, r], 1e-6)
-
-
-@jit
-def imu_sample(q: np.ndarray, acceleration: np.ndarray, body_rate: np.ndarray, normals: np.ndarray,
-               std: np.ndarray, accel_bias: np.ndarray, gyro_bias: np.ndarray, gravity: float, R: np.ndarray,
-               f: np.ndarray, omega: np.ndarray) -> None:
-    """:meth:`cosim.estimation.imu.Imu.sample` from its standard normals (4, n, 3), with the true ``R`` (n, 3, 3).
-
-    Fills ``R``, ``f`` and ``omega`` and advances the biases, in place.
-    """
-    for i in range(q.shape[0]):
-        Ri = R[i]
-        rotation_into(q[i], Ri)
-        a0, a1, a2 = acceleration[i, 0], acceleration[i, 1], acceleration[i, 2] + gravity
-        for k in range(3):
-            accel_bias[i, k] += normals[2, i, k] * std[2]
-            gyro_bias[i, k] += normals[3, i, k] * std[3]
-            f[i, k] = (a0 * Ri[0, k] + a1 * Ri[1, k] + a2 * Ri[2, k]) + accel_bias[i, k] + normals[0, i, k] * std[0]
-            omega[i, k] = body_rate[i, k] + gyro_bias[i, k] + normals[1, i, k] * std[1]
 
 
 @jit
@@ -253,8 +101,8 @@ def _sensor_local(p: np.ndarray, R: np.ndarray, s: np.ndarray, station_position:
 
 @jit
 def sweep_update(position: np.ndarray, R_true: np.ndarray, x: np.ndarray, P: np.ndarray, R_est: np.ndarray,
-                 measured: np.ndarray, noise: np.ndarray, sensors: np.ndarray, true_position: np.ndarray,
-                 true_rotation: np.ndarray, believed_position: np.ndarray, believed_rotation: np.ndarray,
+                 measured: np.ndarray, normals: np.ndarray, std_rad: float, sensors: np.ndarray,
+                 true_position: np.ndarray, true_rotation: np.ndarray, believed_position: np.ndarray, believed_rotation: np.ndarray,
                  tan_tilts: np.ndarray, min_q_den: float, gate_m: float, weight: float, now_s: float,
                  window: np.ndarray, opening_s: np.ndarray, gate_accept: np.ndarray, gate_window: np.ndarray,
                  window_min: int, n_windows: int, gate_unit_s: float, innovation_sq: np.ndarray,
@@ -262,7 +110,7 @@ def sweep_update(position: np.ndarray, R_true: np.ndarray, x: np.ndarray, P: np.
     """One base-station sample for the ``measured`` drones, in place: gate, joint update, statistics.
 
     As ``LighthouseEstimator._measure`` after the throttle: the deck's true angles
-    from ``true_*`` plus ``noise`` (n, 8) against the prediction at the estimate from
+    from ``true_*`` plus ``std_rad`` times the standard ``normals`` (n, 8) against the prediction at the estimate from
     ``believed_*``; the outlier gate by the tables of
     :func:`~cosim.estimation.lighthouse.gate_batch`; one
     :func:`~cosim.estimation.ekf.joint_update`.
@@ -302,7 +150,7 @@ def sweep_update(position: np.ndarray, R_true: np.ndarray, x: np.ndarray, P: np.
                 g0, g1, g2 = (-ly - lx * zQ) / r2, (lx - ly * zQ) / r2, Qk
                 for c in range(3):  # the gradient back to the world frame
                     H[j, c] = g0 * believed_rotation[c, 0] + g1 * believed_rotation[c, 1] + g2 * believed_rotation[c, 2]
-                y[j] = alpha_true + noise[i, j] - alpha
+                y[j] = alpha_true + std_rad * normals[i, j] - alpha
                 rdist[j] = r
         # the outlier gate: one table lookup
         pattern = 0
@@ -320,67 +168,64 @@ def sweep_update(position: np.ndarray, R_true: np.ndarray, x: np.ndarray, P: np.
                 fused += 1
         innovation_n[i] += fused
         if fused:  # with no angle the update changes nothing
-            _joint_update(x[i], P[i], y, H, W, work)
+            joint_update(x[i], P[i], y, H, W, work)
 
 
 @jit
-def _joint_update(x: np.ndarray, P: np.ndarray, y: np.ndarray, H: np.ndarray, W: np.ndarray,
-                  work: np.ndarray) -> None:
-    """:func:`cosim.estimation.ekf.joint_update` for one drone, in place on ``x`` (9,) and ``P`` (9, 9).
+def tick(t: float, q_true: np.ndarray, acceleration: np.ndarray, body_rate: np.ndarray, position: np.ndarray,
+         velocity: np.ndarray, flying: np.ndarray, present: np.ndarray, imu_values: np.ndarray, imu_at: np.ndarray,
+         imu_std: np.ndarray, accel_bias: np.ndarray, gyro_bias: np.ndarray, R_true: np.ndarray, f: np.ndarray,
+         omega: np.ndarray, next_sweep: np.ndarray, periods: np.ndarray, true_position: np.ndarray,
+         true_rotation: np.ndarray, believed_position: np.ndarray, believed_rotation: np.ndarray, half_hfov: float,
+         half_vfov: float, occluder_radius: float, u_values: np.ndarray, u_at: np.ndarray, max_rate_hz: float,
+         interval_s: float, count: np.ndarray, evaluated_s: np.ndarray, next_evaluation_s: np.ndarray,
+         discard: np.ndarray, z_values: np.ndarray, z_at: np.ndarray, std_rad: float, sensors: np.ndarray,
+         tan_tilts: np.ndarray, min_q_den: float, gate_m: float, weight: float, window: np.ndarray,
+         opening_s: np.ndarray, gate_accept: np.ndarray, gate_window: np.ndarray, window_min: int, n_windows: int,
+         gate_unit_s: float, innovation_sq: np.ndarray, innovation_n: np.ndarray, x: np.ndarray, P: np.ndarray,
+         q: np.ndarray, R: np.ndarray, dt: float, gravity: float, Q: np.ndarray) -> None:
+    """One estimator tick at ``t`` for every drone, in place, as ``LighthouseEstimator._tick`` on the NumPy path.
 
-    ``work`` (9, 16) is scratch space.
+    The IMU sample (12 n standard normals from ``imu_values[imu_at[0]:]``); for each
+    station ``b`` every sweep with ``next_sweep[b] <= t`` (then moved on by
+    ``periods[b]``), measured where the drones were at the sweep: visibility, the
+    throttle (n uniforms from ``u_values``), and if any sample is kept the angles'
+    noise (8 n standard normals from ``z_values``) and the update; finally the
+    prediction of the flying drones. The ``*_at`` cursors (1,) move past what was
+    read; the caller makes sure enough values are left. Stations are stacked:
+    positions (B, 3), rotations (B, 3, 3), the believed poses alike.
     """
-    m = y.shape[0]
-    Ab, M, N = work[:3, :4], work[3:6, :3], work[6:9, :3]
-    K, NAb = work[:3, 4:7], work[3:6, 4:8]
-    PH, G = work[:, 8:11], work[:, 11:14]
-    for r in range(3):
-        for c in range(3):
-            acc = 0.0
-            for j in range(m):
-                acc += H[j, r] * W[j] * H[j, c]
-            Ab[r, c] = acc
-        acc = 0.0
-        for j in range(m):
-            acc += H[j, r] * W[j] * y[j]
-        Ab[r, 3] = acc
-    for r in range(9):
-        for c in range(3):
-            PH[r, c] = P[r, c]
-    # N = (I + A P_pp)^-1 by the adjugate
-    for r in range(3):
-        for c in range(3):
-            M[r, c] = (1.0 if r == c else 0.0) + Ab[r, 0] * PH[0, c] + Ab[r, 1] * PH[1, c] + Ab[r, 2] * PH[2, c]
-    inv = 1.0 / (M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1]) - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
-                 + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0]))
-    N[0, 0] = (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1]) * inv
-    N[0, 1] = (M[0, 2] * M[2, 1] - M[0, 1] * M[2, 2]) * inv
-    N[0, 2] = (M[0, 1] * M[1, 2] - M[0, 2] * M[1, 1]) * inv
-    N[1, 0] = (M[1, 2] * M[2, 0] - M[1, 0] * M[2, 2]) * inv
-    N[1, 1] = (M[0, 0] * M[2, 2] - M[0, 2] * M[2, 0]) * inv
-    N[1, 2] = (M[0, 2] * M[1, 0] - M[0, 0] * M[1, 2]) * inv
-    N[2, 0] = (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0]) * inv
-    N[2, 1] = (M[0, 1] * M[2, 0] - M[0, 0] * M[2, 1]) * inv
-    N[2, 2] = (M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]) * inv
-    for r in range(3):
-        for c in range(4):
-            NAb[r, c] = N[r, 0] * Ab[0, c] + N[r, 1] * Ab[1, c] + N[r, 2] * Ab[2, c]
-    for r in range(3):  # K = N A N^T
-        for c in range(3):
-            K[r, c] = NAb[r, 0] * N[c, 0] + NAb[r, 1] * N[c, 1] + NAb[r, 2] * N[c, 2]
-    for r in range(9):
-        x[r] += PH[r, 0] * NAb[0, 3] + PH[r, 1] * NAb[1, 3] + PH[r, 2] * NAb[2, 3]
-        for c in range(3):
-            G[r, c] = PH[r, 0] * NAb[0, c] + PH[r, 1] * NAb[1, c] + PH[r, 2] * NAb[2, c]
-    # T = P - G P_p: (in place), then P = T - T_:p G^T + P_:p K P_:p^T
-    for c in range(9):
-        p0, p1, p2 = P[0, c], P[1, c], P[2, c]
-        for r in range(9):
-            P[r, c] -= G[r, 0] * p0 + G[r, 1] * p1 + G[r, 2] * p2
-    for r in range(9):
-        t0, t1, t2 = P[r, 0], P[r, 1], P[r, 2]
-        k0 = PH[r, 0] * K[0, 0] + PH[r, 1] * K[1, 0] + PH[r, 2] * K[2, 0]
-        k1 = PH[r, 0] * K[0, 1] + PH[r, 1] * K[1, 1] + PH[r, 2] * K[2, 1]
-        k2 = PH[r, 0] * K[0, 2] + PH[r, 1] * K[1, 2] + PH[r, 2] * K[2, 2]
-        for c in range(9):
-            P[r, c] += k0 * PH[c, 0] + k1 * PH[c, 1] + k2 * PH[c, 2] - (t0 * G[c, 0] + t1 * G[c, 1] + t2 * G[c, 2])
+    n = q_true.shape[0]
+    start = imu_at[0]
+    imu_at[0] += 12 * n
+    imu_sample(q_true, acceleration, body_rate, imu_values[start:start + 12 * n].reshape((4, n, 3)), imu_std,
+               accel_bias, gyro_bias, gravity, R_true, f, omega)
+    any_flying = False
+    for i in range(n):
+        any_flying = any_flying or flying[i]
+    m = 2 * sensors.shape[0]
+    at_sweep = np.empty((n, 3))
+    occluder = occluder_radius if n > 1 else 0.0
+    for b in range(next_sweep.shape[0]):
+        while next_sweep[b] <= t:
+            if any_flying:
+                t_sweep = next_sweep[b]
+                for i in range(n):  # where the drones were when the light passed
+                    for k in range(3):
+                        at_sweep[i, k] = position[i, k] - velocity[i, k] * (t - t_sweep)
+                measured = visible(at_sweep, R_true, flying, present, true_position[b], true_rotation[b], half_hfov,
+                                   half_vfov, occluder)
+                start = u_at[0]
+                u_at[0] += n
+                if throttle(measured, u_values[start:start + n], t_sweep, max_rate_hz, interval_s, count,
+                            evaluated_s, next_evaluation_s, discard):
+                    start = z_at[0]
+                    z_at[0] += m * n
+                    sweep_update(at_sweep, R_true, x, P, R, measured, z_values[start:start + m * n].reshape((n, m)),
+                                 std_rad, sensors, true_position[b], true_rotation[b], believed_position[b],
+                                 believed_rotation[b], tan_tilts, min_q_den, gate_m, weight, t, window, opening_s,
+                                 gate_accept, gate_window, window_min, n_windows, gate_unit_s, innovation_sq,
+                                 innovation_n)
+            next_sweep[b] += periods[b]
+    if any_flying:
+        predict(x, P, q, R, f, omega, flying, dt, gravity, Q)

@@ -33,6 +33,7 @@ import simpy
 
 from cosim.config.models import SimConfig
 from cosim.estimation import kernels
+from cosim.estimation.draws import Draws
 from cosim.estimation.ekf import POS, VEL, EkfParams, SweepLinearization, joint_update, linearize, predict
 from cosim.estimation.imu import Imu, rotation
 from cosim.estimation.lighthouse import (_GATE_ACCEPT, _GATE_WINDOW, GATE_UNIT_S, GATE_WINDOW_MAX, GATE_WINDOW_MIN,
@@ -75,7 +76,7 @@ class LighthouseEstimator:
         self._noise = stream(entropy, "estimator.lighthouse.noise")
         self._throttle_rng = stream(entropy, "estimator.lighthouse.throttle")
         phase = stream(entropy, "estimator.lighthouse.phase")
-        self._next_sweep_s = [float(phase.uniform(0.0, s.period_s)) for s in self.stations]
+        self._next_sweep_s = np.array([phase.uniform(0.0, s.period_s) for s in self.stations])
         self._env: simpy.Environment | None = None
         # filter state of every drone; the prior before take-off is the formation spot
         self.x = np.zeros((n, 9))
@@ -97,6 +98,8 @@ class LighthouseEstimator:
         self._all_flying = False
         self._status_seen = -1
         self._R_true, self._f, self._omega = np.empty((n, 3, 3)), np.empty((n, 3)), np.empty((n, 3))
+        if self.compiled:
+            self._prepare_compiled()
 
     # -- the Estimator protocol ------------------------------------------------------------
 
@@ -183,29 +186,55 @@ class LighthouseEstimator:
     def _tick(self, t: float) -> None:
         if self._status_seen != self.state.status_version:
             self._sync_status()
+        if self.compiled:
+            self._tick_compiled(t)
+            return
         s, p = self.state, self.params
         # every drone at once, flying or not: fixed-size random draws and no index bookkeeping;
         # the results of drones that do not fly are dropped
-        if self.compiled:
-            R_true, f, omega = self._R_true, self._f, self._omega
-            imu = self.imu
-            kernels.imu_sample(s.attitude, s.acceleration, s.body_rate, imu.normals(), imu.std, imu.accel_bias,
-                               imu.gyro_bias, p.gravity_m_s2, R_true, f, omega)
-        else:
-            R_true = rotation(s.attitude)
-            f, omega = self.imu.sample(R_true, s.acceleration, s.body_rate, p.gravity_m_s2)
+        R_true = rotation(s.attitude)
+        f, omega = self.imu.sample(R_true, s.acceleration, s.body_rate, p.gravity_m_s2)
         for b, station in enumerate(self.stations):
             while self._next_sweep_s[b] <= t:
                 if self._flying.any():
-                    self._measure(station, self._believed[b], self._next_sweep_s[b], t, R_true)
+                    self._measure(station, self._believed[b], float(self._next_sweep_s[b]), t, R_true)
                 self._next_sweep_s[b] += station.period_s
         if not self._flying.any():
             return
-        if self.compiled:
-            kernels.predict(self.x, self.P, self.q, self.R, f, omega, self._flying, p.dt_s, p.gravity_m_s2, p.Q)
-        else:
-            x, P, q, R = predict(self.x, self.P, self.q, f, omega, p)
-            self._keep_flying(x, P, q, R)
+        x, P, q, R = predict(self.x, self.P, self.q, f, omega, p)
+        self._keep_flying(x, P, q, R)
+
+    def _prepare_compiled(self) -> None:
+        """Stacked station poses, the draw blocks and the constant arguments of :func:`kernels.tick`."""
+        n, sweep, p, imu = self.state.n_agents, self.cfg.sweep, self.params, self.imu
+        # at most this many sweeps fall into one tick
+        sweeps = sum(int(p.dt_s // station.period_s) + 1 for station in self.stations)
+        m = 2 * len(self.sensors)
+        self._need = (12 * n, sweeps * n, sweeps * m * n)
+        self._draws = (Draws(imu.rng.standard_normal, 64 * self._need[0]),
+                       Draws(self._throttle_rng.random, 64 * self._need[1]),
+                       Draws(self._noise.standard_normal, 64 * self._need[2]))
+        stations = (np.array([s.position for s in self.stations]), np.array([s.rotation for s in self.stations]),
+                    np.array([s.position for s in self._believed]), np.array([s.rotation for s in self._believed]))
+        self._periods = np.array([s.period_s for s in self.stations])
+        self._stations = stations
+        self._constants = (0.5 * sweep.horizontal_fov_rad, 0.5 * sweep.vertical_fov_rad, sweep.occluder_radius_m)
+        self._gate = (sweep.std_rad, self.sensors, TAN_TILTS, MIN_Q_DENOMINATOR, p.gate_m, 1.0 / p.sweep_var_rad2)
+
+    def _tick_compiled(self, t: float) -> None:
+        """:meth:`_tick` by one call of the compiled :func:`kernels.tick`: the same draws in the same order."""
+        s, p, imu, lh = self.state, self.params, self.imu, self._draws
+        for draws, k in zip(lh, self._need):
+            draws.reserve(k)
+        (u_values, u_at), (z_values, z_at) = (lh[1].values, lh[1].at), (lh[2].values, lh[2].at)
+        kernels.tick(
+            t, s.attitude, s.acceleration, s.body_rate, s.position, s.velocity, self._flying, self._present,
+            lh[0].values, lh[0].at, imu.std, imu.accel_bias, imu.gyro_bias, self._R_true, self._f, self._omega,
+            self._next_sweep_s, self._periods, *self._stations, *self._constants, u_values, u_at,
+            self.cfg.sweep.max_rate_hz, THROTTLE_EVALUATION_S, self._count, self._evaluated_s,
+            self._next_evaluation_s, self._discard, z_values, z_at, *self._gate, self._window, self._opening_s,
+            _GATE_ACCEPT, _GATE_WINDOW, GATE_WINDOW_MIN, GATE_WINDOW_MAX - GATE_WINDOW_MIN + 1, GATE_UNIT_S,
+            self._innovation_sq, self._innovation_n, self.x, self.P, self.q, self.R, p.dt_s, p.gravity_m_s2, p.Q)
 
     def _keep_flying(self, x: FloatArray, P: FloatArray, q: FloatArray, R: FloatArray | None = None) -> None:
         """Store the new filter state of the flying drones."""
@@ -226,9 +255,6 @@ class LighthouseEstimator:
         n = s.n_agents
         # where the drones were when the light passed (the last dynamics step ended at t)
         position = s.position - s.velocity * (t - t_sweep)
-        if self.compiled:
-            self._measure_compiled(station, believed, position, t_sweep, t, R_true)
-            return
         visible = self._flying & faces_deck(position, R_true, station)
         visible &= in_field_of_view(to_rotor_frame(position, station), sweep.horizontal_fov_rad,
                                     sweep.vertical_fov_rad)
@@ -254,24 +280,6 @@ class LighthouseEstimator:
         self._keep_flying(x, P, self.q)
         self._innovation_sq += (accept * y * y).sum(axis=1)
         self._innovation_n += accept.sum(axis=1)
-
-    def _measure_compiled(self, station: BaseStation, believed: BaseStation, position: FloatArray, t_sweep: float,
-                          t: float, R_true: FloatArray) -> None:
-        """:meth:`_measure` by the compiled kernels: the same draws in the same order."""
-        sweep, p, n = self.cfg.sweep, self.params, self.state.n_agents
-        occluder = sweep.occluder_radius_m if n > 1 else 0.0
-        measured = kernels.visible(position, R_true, self._flying, self._present, station.position, station.rotation,
-                                   0.5 * sweep.horizontal_fov_rad, 0.5 * sweep.vertical_fov_rad, occluder)
-        if not kernels.throttle(measured, self._throttle_rng.random(n), t_sweep, sweep.max_rate_hz,
-                                THROTTLE_EVALUATION_S, self._count, self._evaluated_s, self._next_evaluation_s,
-                                self._discard):
-            return
-        noise = self._noise.normal(0.0, sweep.std_rad, (n, 2 * len(self.sensors)))
-        kernels.sweep_update(position, R_true, self.x, self.P, self.R, measured, noise, self.sensors,
-                             station.position, station.rotation, believed.position, believed.rotation, TAN_TILTS,
-                             MIN_Q_DENOMINATOR, p.gate_m, 1.0 / p.sweep_var_rad2, t, self._window, self._opening_s,
-                             _GATE_ACCEPT, _GATE_WINDOW, GATE_WINDOW_MIN, GATE_WINDOW_MAX - GATE_WINDOW_MIN + 1,
-                             GATE_UNIT_S, self._innovation_sq, self._innovation_n)
 
     def _throttle(self, sampled: np.ndarray, t: float) -> np.ndarray:
         """``lighthouse_throttle.c`` per drone: which of the ``sampled`` drones (n,) keep their sample."""
