@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import partial
+from pathlib import Path
 
 import numpy as np
+import pytest
 import simpy
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
@@ -14,8 +16,10 @@ from numpy.typing import NDArray
 from cosim.config.models import DataRate, RadioConfig
 from cosim.radio.airtime import frame_times
 from cosim import jit
+from cosim import world as world_module
+from cosim.config.loader import load_config
 from cosim.radio.compiled import CompiledMedium
-from cosim.radio.medium import Frame, PhysicalMedium
+from cosim.radio.medium import Frame, PhysicalMedium, make_medium
 from cosim.radio.outcomes import Outcome
 from cosim.radio.reference import PerReceiverMedium, overlaps, reference_outcomes
 from cosim.state import Status, SwarmState
@@ -228,3 +232,25 @@ def test_lone_agent_gets_its_frames_reported() -> None:
         run = simulate(kind, sc)
         assert run.outcomes.tolist() == [[S], [S]] and run.late_reports == 0
     np.testing.assert_array_equal(reference(sc, simulate(PhysicalMedium, sc).frames), [[S], [S]])
+
+
+@pytest.mark.skipif(not jit.AVAILABLE, reason="needs numba")
+def test_a_world_run_is_the_same_with_either_medium_code(monkeypatch: pytest.MonkeyPatch) -> None:
+    """n5_quincunx (moving drones, random loss, a failure) with the compiled or the NumPy medium and
+    everything else alike: the same frames with the same outcome vectors, bit for bit."""
+    cfg = load_config(Path(__file__).parents[1] / "configs" / "n5_quincunx.toml",
+                      ["duration_s=6.0", "radio.loss_probability=0.2",
+                       'events=[{at_s = 3.0, kind = "fail", drone = "cf2"}]']).config
+    runs = []
+    for compiled in (True, False):
+        monkeypatch.setattr(world_module, "make_medium",
+                            lambda *args, c=compiled: make_medium(*args[:4], compiled=c))
+        world = world_module.World(cfg, 5)
+        log: list[tuple[int, float, bytes]] = []
+        world.medium.subscribe(lambda f, o, log=log: log.append((f.sender, f.t_end, o.tobytes())))
+        world.run(cfg.duration_s)
+        assert world.attrs()["medium_code"] == jit.code_name(compiled)
+        runs.append(log)
+    assert len(runs[0]) > 100 and runs[0] == runs[1]
+    codes = {c for _, _, o in runs[0] for c in o}
+    assert {D, L, DOWN, S} <= codes

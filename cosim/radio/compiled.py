@@ -6,8 +6,13 @@ NumPy reference, tested equal frame for frame) and differs in how the work is
 done: each transmit computes the sender's audible row and marks the overlaps
 with the frames on air in one call of :func:`cosim.radio.kernels.transmit`;
 each end event builds the outcome vector and frees the frame's slot in one
-call of :func:`cosim.radio.kernels.end`. Rows are not cached: at the sizes
-where rows could be reused (static swarms) a row costs less than the look-up.
+call of :func:`cosim.radio.kernels.end`. Rows are not cached: in a run the
+dynamics move the agents at every step, so a cached row would rarely be reused,
+and a compiled row costs about a microsecond at N = 1000.
+
+Its cost per frame is mostly the two calls (~0.15 us per argument) and the
+SimPy event, not the arithmetic: at a handful of static drones the NumPy
+medium, whose cached rows leave it two numpy calls per frame, is as fast.
 """
 
 from __future__ import annotations
