@@ -181,9 +181,10 @@ def _newcomer_drag(world: World, join_s: float, newcomer: int) -> float:
     return float(np.angle(np.exp(1j * (meeting - swarm))) / gap)
 
 
-def _drag(k: float, coupling_from: str, seed: int) -> float:
+def _drag(k: float, coupling_from: str, seed: int, rule: str = "slotted") -> float:
     cfg = load_config(CONFIGS / "paper" / "sync_k_0_25.toml",
-                      [f"oscillator.coupling_k={k}", f"oscillator.coupling_from={coupling_from}"]).config
+                      [f"oscillator.coupling_k={k}", f"oscillator.coupling_from={coupling_from}",
+                       f"firmware.desync_rule={rule}"]).config
     world = World(cfg, seed)
     return _newcomer_drag(world, 20.0, world.ids.index("cf6"))
 
@@ -198,13 +199,18 @@ def test_a_newcomer_deaf_while_taking_off_drags_the_swarm_at_strong_coupling(see
     assert deaf_weak < deaf_strong - 0.2
 
 
-def test_a_newcomer_that_listens_from_switch_on_meets_the_swarm_at_the_mean() -> None:
-    """coupling_from = switch_on: all six pull on each other alike, so they meet near the mean (1/6 of
-    the gap). Which pulse comes first within a round shifts a single run by up to ~0.08 (the sine
-    rule at K = 0.25 does not commute), so the mean over six seeds is held to 1/6."""
-    drags = [_drag(0.25, "switch_on", seed) for seed in range(1, 7)]
-    assert float(np.mean(drags)) == pytest.approx(1 / 6, abs=0.03)
-    assert max(drags) < 0.5  # no run is dragged to the newcomer
+def test_a_newcomer_that_talks_and_listens_from_switch_on_meets_the_swarm_at_the_mean() -> None:
+    """coupling_from = switch_on, and the midpoint rule, under which a drone pulses from switch-on: all
+    six pull on each other alike, so they meet near the mean (1/6 of the gap). Which pulse comes first
+    within a round shifts a single run by up to ~0.08 (the sine rule at K = 0.25 does not commute),
+    so the mean over six seeds is held to 1/6. The slotted rule listens for one period before its
+    first pulse (to learn the free slots): the newcomer is pulled by ~5 pulses before the swarm
+    hears it, so the swarm moves much less."""
+    talking = [_drag(0.25, "switch_on", seed, "midpoint") for seed in range(1, 7)]
+    assert float(np.mean(talking)) == pytest.approx(1 / 6, abs=0.03)
+    listening = [_drag(0.25, "switch_on", seed) for seed in range(1, 7)]
+    assert float(np.mean(listening)) < float(np.mean(talking)) - 0.05
+    assert min(listening) > 0.0  # the swarm still moves towards the newcomer
 
 
 def test_coupling_from_swarming_leaves_phases_free_during_the_take_off() -> None:

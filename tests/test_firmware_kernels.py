@@ -19,6 +19,7 @@ FAIL_AND_REJOIN = ('events=[{at_s = 3.0, kind = "fail", drone = "cf2", mode = "f
                    '{at_s = 5.0, kind = "join", drone = "cf3", phase_rad = 1.0}]')
 VARIANTS = {
     "ema_velocity_dual": [],
+    "midpoint_rule": ["firmware.desync_rule=midpoint", FAIL_AND_REJOIN],
     "none_position_step": ["swarming.smoothing=none", "swarming.setpoint=position_step"],
     "ma10_position": ["swarming.smoothing=moving_average", "swarming.smoothing_window=10",
                       "swarming.setpoint=position"],
@@ -35,7 +36,8 @@ def _state(world: World) -> dict[str, np.ndarray]:
     fw, s = world.firmware, world.state
     return {"position": s.position, "velocity": s.velocity, "acceleration": s.acceleration,
             "theta0": fw.theta0, "psi0": fw.psi0, "smoothed": fw.smoother.value, "velocity_xy": fw.velocity_xy,
-            "carrot_xy": fw.carrot_xy, "slot_s": fw.slot_s, "last_heard": fw.last_heard}
+            "carrot_xy": fw.carrot_xy, "slot_s": fw.slot_s, "last_heard": fw.last_heard,
+            **({"heard": fw.slotted.heard, "next_fire": fw.slotted.next_fire} if fw.slotted is not None else {})}
 
 
 @pytest.mark.parametrize("name", sorted(VARIANTS))

@@ -158,7 +158,8 @@ class SwarmFirmware:
         self.slot_s[agent] = tx_period_s
         self.last_sender[agent] = NO_SENDER
         if self.slotted is not None:
-            first = t + (TWO_PI - psi_rad) / (TWO_PI / tx_period_s)
+            # it listens for a whole period first, so that it knows which slots are taken
+            first = t + tx_period_s + (TWO_PI - psi_rad) / (TWO_PI / tx_period_s)
             self.slotted.start(agent, t, first, tx_period_s)
         self.smoother.reset(np.array([agent]))
         self.velocity_xy[agent] = 0.0

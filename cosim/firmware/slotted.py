@@ -35,8 +35,9 @@ Every drone acts only on what it hears and on its own clock:
   gaps, and only if ``|d| >= 1``. A move never reaches the midpoint, so two
   neighbours that move in the same round (each from the other's old slot)
   never meet or cross; rings settle with neighbouring gaps within one step.
-* **Listen before talk.** A drone whose slot its table shows taken at firing
-  time (it joined, or skipped a round) does not fire but re-slots. A round in
+* **Listen before talk.** A drone switched on listens for one period before
+  its first pulse. A drone whose slot its table shows taken at firing time
+  (it joined, or skipped a round) does not fire but re-slots. A round in
   which it heard no one counts as unacknowledged (drones that all fire at the
   same instant hear nothing at all).
 
@@ -191,7 +192,11 @@ class SlottedDesync:
         for k in np.flatnonzero(after & ((u == target) | (u == 0))).tolist():
             i = int(idx[k])
             self._reslot(i, self._taken(i, t, self.last_fire[i]), earliest=int(u[k]) + 2, stay=False)
-        moved = np.abs(self.next_fire[idx] - before) > _REARM_TOLERANCE_S
+        # A far pulse corrects the firing time only by clock drift over its distance: rearm for it only
+        # when that adds up (each timer is a kernel event); the nearest ones set it exactly.
+        change = np.abs(self.next_fire[idx] - before)
+        near = target - u <= _NEAR_SLOTS
+        moved = (change > _REARM_FAR_S) | (near & (change > _REARM_NEAR_S))
         return idx[moved].tolist()
 
     def _acknowledge(self, agent: int, pred: int, u: int, t: float) -> None:
@@ -222,5 +227,6 @@ class SlottedDesync:
         self.target[agent] = self.n_slots + move
 
 
-_REARM_TOLERANCE_S = 1e-9
-"""Firing-time changes below this are float noise of the re-anchoring, not worth a new timer."""
+_NEAR_SLOTS = 2
+_REARM_NEAR_S = 1e-9  # below: float noise of the re-anchoring
+_REARM_FAR_S = 1e-7  # far below the slack of a slot at the TDMA limit (0.4 us at 2 Mbit/s)
