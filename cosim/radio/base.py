@@ -18,7 +18,9 @@ from simpy.events import Event, Timeout
 
 from cosim.config.models import RadioConfig
 from cosim.jit import code_name
-from cosim.radio.airtime import P2P_MAX_DATA_BYTES
+from cosim.radio.airtime import P2P_MAX_DATA_BYTES, deaf_durations_s
+from cosim.radio.channel import audible_range_m
+from cosim.radio.culling import Neighbours, use_culling
 from cosim.radio.outcomes import Outcome
 from cosim.state import FloatArray, Status, SwarmState
 
@@ -168,6 +170,67 @@ class MediumBase:
         """Hand one frame's outcomes to every listener, in subscription order."""
         for listener in self._listeners:
             listener(frame, out)
+
+
+class PhysicalBase(MediumBase):
+    """What the physical media share: frame timing, the transmit check, loss draws and culling.
+
+    Subclasses define ``_end(event)``, the end event's callback.
+    """
+
+    def __init__(self, env: simpy.Environment, radio: RadioConfig, state: SwarmState, rng: np.random.Generator):
+        super().__init__(env, state)
+        self._radio = radio
+        self._n = state.n_agents
+        self._ramp = radio.ramp_up_s
+        self._deaf = deaf_durations_s(radio)
+        self._loss = radio.loss_probability
+        self._draws = LossDraws(rng, self._n)
+        self._end_cb = self._end  # bound once, appended to every end event
+        self._n_ended = 0
+        self._version = state.version - 1  # positions not seen yet
+        self._cull = self._make_culling(radio, audible_range_m(radio))
+
+    def _end(self, event: Event) -> None:
+        raise NotImplementedError
+
+    def _make_culling(self, radio: RadioConfig, range_m: float) -> Neighbours | None:
+        """The k-d tree of candidate receivers, if ``radio.culling`` asks for one here."""
+        if not use_culling(radio.culling, self._state.position, range_m):
+            return None
+        return Neighbours(range_m, radio.culling_margin_m)
+
+    @property
+    def culled(self) -> bool:
+        """Whether rows are computed over k-d tree candidates only."""
+        return self._cull is not None
+
+    @property
+    def n_tree_builds(self) -> int:
+        """k-d tree (re)builds so far (0 without culling)."""
+        return 0 if self._cull is None else self._cull.n_builds
+
+    @property
+    def n_ended(self) -> int:
+        """Frames whose end event has run (and whose listeners were called)."""
+        return self._n_ended
+
+    def _new_frame(self, sender: int, payload: bytes) -> Frame:
+        """The next frame, from ``sender`` now; the request is checked first (ValueError if bad)."""
+        state = self._state
+        # Fast acceptance of the common case; anything unusual gets the full check (and its message).
+        if (
+            type(sender) is not int
+            or type(payload) is not bytes
+            or not 0 <= sender < self._n
+            or len(payload) > P2P_MAX_DATA_BYTES
+            or state.status[sender] != FLYING
+        ):
+            sender, payload = check_transmit(state, sender, payload)
+        now = self._env.now
+        frame = Frame(self._n_frames, sender, now, now + self._ramp, now + self._deaf[len(payload)], payload)
+        self._n_frames += 1
+        return frame
 
 
 class IdealMedium(MediumBase):

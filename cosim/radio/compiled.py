@@ -26,10 +26,8 @@ from simpy.events import Event, Timeout
 
 from cosim.config.models import RadioConfig
 from cosim.radio import kernels
-from cosim.radio.airtime import P2P_MAX_DATA_BYTES, deaf_durations_s
-from cosim.radio.base import FLYING, Frame, LossDraws, MediumBase, check_transmit
-from cosim.radio.channel import audible_range_m, squared_audible_range_m2
-from cosim.radio.culling import Neighbours, use_culling
+from cosim.radio.base import Frame, PhysicalBase
+from cosim.radio.channel import squared_audible_range_m2
 from cosim.state import SwarmState
 
 _EVERYONE = np.empty(0, dtype=np.int64)  # "no candidate list": the kernel tests every agent
@@ -37,7 +35,7 @@ _NO_DRAWS = np.empty(0)
 INITIAL_SLOTS = 16
 
 
-class CompiledMedium(MediumBase):
+class CompiledMedium(PhysicalBase):
     """Pure-ALOHA half-duplex broadcast channel (see :mod:`cosim.radio.medium`), compiled per frame.
 
     Parameters
@@ -48,36 +46,10 @@ class CompiledMedium(MediumBase):
     compiled = True
 
     def __init__(self, env: simpy.Environment, radio: RadioConfig, state: SwarmState, rng: np.random.Generator):
-        super().__init__(env, state)
-        self._n = state.n_agents
-        self._ramp = radio.ramp_up_s
-        self._deaf = deaf_durations_s(radio)
-        self._loss = radio.loss_probability
-        self._draws = LossDraws(rng, self._n)
+        super().__init__(env, radio, state, rng)
         self._F, self._I, self._R = kernels.empty_slots(
             INITIAL_SLOTS, self._n, squared_audible_range_m2(radio), self._ramp, self._loss)
         self._frames: list[Frame | None] = [None] * INITIAL_SLOTS
-        self._end_cb = self._end
-        self._n_ended = 0
-        range_m = audible_range_m(radio)
-        self._cull = Neighbours(range_m, radio.culling_margin_m) if use_culling(
-            radio.culling, state.position, range_m) else None
-        self._version = state.version - 1  # the tree is built at the first transmit
-
-    @property
-    def culled(self) -> bool:
-        """Whether rows are computed over k-d tree candidates only."""
-        return self._cull is not None
-
-    @property
-    def n_tree_builds(self) -> int:
-        """k-d tree (re)builds so far (0 without culling)."""
-        return 0 if self._cull is None else self._cull.n_builds
-
-    @property
-    def n_ended(self) -> int:
-        """Frames whose end event has run (and whose listeners were called)."""
-        return self._n_ended
 
     @property
     def n_overlaps(self) -> int:
@@ -100,19 +72,8 @@ class CompiledMedium(MediumBase):
 
     def transmit(self, sender: int, payload: bytes) -> Frame:
         """Start sending ``payload`` from ``sender`` now (see :meth:`PhysicalMedium.transmit`)."""
-        state = self._state
-        if (
-            type(sender) is not int
-            or type(payload) is not bytes
-            or not 0 <= sender < self._n
-            or len(payload) > P2P_MAX_DATA_BYTES
-            or state.status[sender] != FLYING
-        ):
-            sender, payload = check_transmit(state, sender, payload)
-        now = self._env.now
-        deaf = self._deaf[len(payload)]
-        frame = Frame(self._n_frames, sender, now, now + self._ramp, now + deaf, payload)
-        self._n_frames += 1
+        frame = self._new_frame(sender, payload)
+        state, sender, now, deaf = self._state, frame.sender, frame.t_request, self._deaf[len(frame.payload)]
         cand = _EVERYONE if self._cull is None else self._candidates(sender)
         t = float(now)  # env.now is the int 0 until time first advances: one kernel signature, not two
         slot = kernels.transmit(state.position, cand, self._F, self._I, self._R, sender, t, deaf)

@@ -66,27 +66,24 @@ from simpy.events import Event, Timeout
 
 from cosim.config.models import MediumKind, RadioConfig
 from cosim.jit import use_compiled
-from cosim.radio.airtime import P2P_MAX_DATA_BYTES, deaf_durations_s
 from cosim.radio.base import (
     BASE_BY_AUDIBLE,
     BUSY,
     DELIVERED,
     DOWN_BY_STATUS,
-    FLYING,
     LOST,
     SENDER,
     Frame,
     FrameListener,
     IdealMedium,
-    LossDraws,
     Medium,
     MediumBase,
     OutcomeArray,
+    PhysicalBase,
     check_transmit,
     squared_distances,
 )
-from cosim.radio.channel import audible_range_m, squared_audible_range_m2
-from cosim.radio.culling import Neighbours, use_culling
+from cosim.radio.channel import squared_audible_range_m2
 from cosim.radio.links import squared_lengths
 from cosim.state import FloatArray, SwarmState
 
@@ -113,7 +110,7 @@ class _OnAir:
         self.others: list[_OnAir] | None = None  # frames on air with this one, kept only with ``extra``
 
 
-class PhysicalMedium(MediumBase):
+class PhysicalMedium(PhysicalBase):
     """Pure-ALOHA half-duplex broadcast channel with path loss and random loss.
 
     Parameters
@@ -125,44 +122,13 @@ class PhysicalMedium(MediumBase):
     """
 
     def __init__(self, env: simpy.Environment, radio: RadioConfig, state: SwarmState, rng: np.random.Generator):
-        super().__init__(env, state)
-        self._radio = radio
-        self._rng = rng
-        self._n = state.n_agents
-        self._ramp = radio.ramp_up_s
-        self._deaf = deaf_durations_s(radio)
+        super().__init__(env, radio, state, rng)
         self._range2 = squared_audible_range_m2(radio)
-        self._loss = radio.loss_probability
-        self._draws = LossDraws(rng, self._n)
         self._ongoing: list[_OnAir] = []
-        self._version = state.version - 1  # no row is valid yet
-        self._rows: list[Row | None] = [None] * self._n  # (base, collides, extra)
-        self._end_cb = self._end  # bound once, appended to every end event
-        self._n_ended = self._n_overlaps = self._n_row_updates = 0
-        self._cull = self._make_culling(radio, audible_range_m(radio))
+        self._rows: list[Row | None] = [None] * self._n  # (base, collides, extra); none valid yet
+        self._n_overlaps = self._n_row_updates = 0
         # per sender, with culling: (candidates, audible mask bytes, rows) of its last computed row
         self._culled: list[tuple[NDArray[np.intp], bytes, Row] | None] = [None] * self._n
-
-    def _make_culling(self, radio: RadioConfig, range_m: float) -> Neighbours | None:
-        """The k-d tree of candidate receivers, if ``radio.culling`` asks for one here."""
-        if not use_culling(radio.culling, self._state.position, range_m):
-            return None
-        return Neighbours(range_m, radio.culling_margin_m)
-
-    @property
-    def culled(self) -> bool:
-        """Whether rows are computed over k-d tree candidates only."""
-        return self._cull is not None
-
-    @property
-    def n_tree_builds(self) -> int:
-        """k-d tree (re)builds so far (0 without culling)."""
-        return 0 if self._cull is None else self._cull.n_builds
-
-    @property
-    def n_ended(self) -> int:
-        """Frames whose end event has run (and whose listeners were called)."""
-        return self._n_ended
 
     @property
     def n_overlaps(self) -> int:
@@ -224,31 +190,19 @@ class PhysicalMedium(MediumBase):
         Frame
             Its times; the outcomes follow at ``t_end`` through the listeners.
         """
-        state = self._state
-        # Fast acceptance of the common case; anything unusual gets the full check (and its message).
-        if (
-            type(sender) is not int
-            or type(payload) is not bytes
-            or not 0 <= sender < self._n
-            or len(payload) > P2P_MAX_DATA_BYTES
-            or state.status[sender] != FLYING
-        ):
-            sender, payload = check_transmit(state, sender, payload)
+        frame = self._new_frame(sender, payload)
+        state, sender, now = self._state, frame.sender, frame.t_request
         row = self._rows[sender]
         if row is None or state.version != self._version:
             row = self._row(sender)
         base, collides, extra = row
-        now = self._env.now
-        deaf = self._deaf[len(payload)]
-        frame = Frame(self._n_frames, sender, now, now + self._ramp, now + deaf, payload)
-        self._n_frames += 1
         rec = _OnAir(frame, collides, base, extra)
         ongoing = self._ongoing
         if len(ongoing) > 1 or (ongoing and ongoing[-1].t_end > now):
             self._ongoing = self._account_overlaps(rec, now)
         else:  # nothing on air (the last frame sent, if any, has ended): no overlap possible
             self._ongoing = [rec]
-        Timeout(self._env, deaf, rec).callbacks.append(self._end_cb)
+        Timeout(self._env, self._deaf[len(frame.payload)], rec).callbacks.append(self._end_cb)
         return frame
 
     def _account_overlaps(self, g: _OnAir, now: float) -> list[_OnAir]:
