@@ -14,6 +14,7 @@ from cosim.config.estimation import ImuConfig, LighthouseConfig
 from cosim.config.models import SimConfig
 from cosim.estimation.ekf import (ATT, POS, VEL, EkfParams, ReferenceEkf, joint_update, linearize, predict,
                                   propagate, transition_matrix)
+from cosim.estimation import filter_kernels
 from cosim.estimation.draws import Draws
 from cosim.estimation.imu import Imu, quat_exp, quat_multiply, rotation, skew, specific_force
 from cosim.estimation.lighthouse import (GATE_WINDOW_MIN, BaseStation, deck_sensors, gate_batch, sensor_positions,
@@ -89,6 +90,17 @@ def test_transition_matrix_matches_finite_differences() -> None:
                              - error_state(*propagate(x - step, q, f, omega, dt, G)[:2])) / (2 * h)
         errors.append(np.abs(transition_matrix(rotation(q1), f, omega, x[:, ATT], dt)[0] - numeric).max())
     assert errors[0] < 2e-3 and errors[1] < errors[0] / 3.5
+
+
+def test_transition_matrix_has_the_sparsity_the_compiled_prediction_assumes() -> None:
+    """The compiled ``F P F^T`` sums only the entries of ``filter_kernels._F_COLUMNS``: the rest are zero."""
+    rng = np.random.default_rng(4)
+    F = transition_matrix(rotation(_wxyz(Rotation.random(5, random_state=1))), rng.normal(size=(5, 3)),
+                          rng.normal(size=(5, 3)), rng.normal(size=(5, 3)), 0.01)
+    allowed = np.zeros((9, 9), dtype=bool)
+    for r in range(9):
+        allowed[r, filter_kernels._F_COLUMNS[r, :filter_kernels._F_COUNTS[r]]] = True
+    assert (F[:, ~allowed] == 0.0).all() and (F[:, allowed] != 0.0).mean() > 0.9
 
 
 # -- the update -----------------------------------------------------------------------------

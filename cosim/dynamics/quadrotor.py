@@ -237,12 +237,12 @@ class QuadrotorDynamics:
     def _kernel_constants(self) -> tuple[Any, ...]:
         """The constant arguments of :func:`~cosim.dynamics.quadrotor_kernel.step` after ``hits``, in order."""
         g, m, af, cfg = self.gains, self.maps, self.airframe, self.cfg
-        squares = quadrotor_kernel.sparse_maps([m.step, m.first, m.tick, *m.rest[1:]])
-        commands = quadrotor_kernel.sparse_maps([m.commands, m.command, *m.rest_commands[1:]])
+        squares = quadrotor_kernel.sparse_rows([m.step, m.first, m.tick, *m.rest[1:]])
+        commands = quadrotor_kernel.sparse_rows([m.commands, m.command, *m.rest_commands[1:]])
         forms = af.gyro_forms
         gyro_coef = np.array([forms[5, 0], forms[6, 1], forms[1, 2]])  # (1, 2), (2, 0), (0, 1) of omega outer omega
         return (self.disturbances.decay, cfg.step_s, np.diag(g.velocity[:3]).copy(), np.diag(g.velocity[3:]).copy(),
-                g.output_low, g.output_high, g.thrust_base, gyro_coef, *squares, *commands, m.ticks, self._i_low,
+                g.output_low, g.output_high, g.thrust_base, gyro_coef, squares, commands, m.ticks, self._i_low,
                 self._i_high, float(self._tilt_map[1, 0]), float(self._axial_map[2]), self._drag_dv, float(self._gravity_dv[2]), self._collide2,
                 cfg.quadrotor.rotor_radius_m, self._tan_cone, cfg.disturbances.downwash_gain, cfg.step_s / af.mass)
 

@@ -3,8 +3,8 @@
 The NumPy path is the reference: at a handful of drones its cost is the ~60
 NumPy calls per 10 ms step, not the arithmetic. :func:`step` does the whole step
 in one call, drone by drone: the gusts, the velocity PID, tilt and yaw errors,
-the 500 Hz ticks with their saturation (the tick maps as sparse columns, summed
-in row order, so the numbers are those of the dense products), thrust, drag,
+the 500 Hz ticks with their saturation (products with the sparse tick maps row
+by row, each column summed in row order as in the dense product), thrust, drag,
 gravity, collisions and downwash between live drones, and the end of the step
 (attitude turn, position, velocity), for every role (levelling, motors off,
 frozen). The random draws stay in NumPy (the caller passes this step's rows);
@@ -24,75 +24,84 @@ from cosim.jit import AVAILABLE, jit
 __all__ = ["AVAILABLE", "step"]
 
 
-# Indices into the stacks of :func:`sparse_maps`: the fast-state maps, then the motor-command maps.
+# Indices into the stacks of :func:`sparse_rows`: the fast-state maps, then the motor-command maps.
 STEP, FIRST, TICK, REST = 0, 1, 2, 2  # rest[r] (r = 1 .. ticks) is entry REST + r
 COMMANDS, COMMAND, REST_COMMANDS = 0, 1, 1  # rest_commands[r] is entry REST_COMMANDS + r
 
 
-def sparse_maps(maps: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Matrices (width, k_i) as padded column lists: rows (m, k, nnz), values (m, k, nnz), counts (m, k).
+def sparse_rows(maps: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Matrices (width, k_i) as padded row lists: columns (m, width, nnz), values (m, width, nnz), counts (m, width).
 
-    Most entries of the tick maps are zero; summing only the others, in row
-    order, gives the same numbers as the dense product.
+    Most entries of the tick maps are zero (the tick map has 189 of 37 x 37).
     """
-    cols = max(m.shape[1] for m in maps)
-    width = max(int((m[:, c] != 0.0).sum()) for m in maps for c in range(m.shape[1]))
-    rows = np.zeros((len(maps), cols, width), dtype=np.int64)
-    values = np.zeros((len(maps), cols, width))
-    counts = np.zeros((len(maps), cols), dtype=np.int64)
+    width = maps[0].shape[0]
+    longest = max(int((m[r] != 0.0).sum()) for m in maps for r in range(width))
+    cols = np.zeros((len(maps), width, longest), dtype=np.int64)
+    values = np.zeros((len(maps), width, longest))
+    counts = np.zeros((len(maps), width), dtype=np.int64)
     for i, m in enumerate(maps):
-        for c in range(m.shape[1]):
-            nz = np.flatnonzero(m[:, c])
-            rows[i, c, :nz.size], values[i, c, :nz.size], counts[i, c] = nz, m[nz, c], nz.size
-    return rows, values, counts
+        for r in range(width):
+            nz = np.flatnonzero(m[r])
+            cols[i, r, :nz.size], values[i, r, :nz.size], counts[i, r] = nz, m[r, nz], nz.size
+    return cols, values, counts
 
 
 @jit
-def _advance_ticks(z: np.ndarray, rows: np.ndarray, values: np.ndarray, counts: np.ndarray, c_rows: np.ndarray,
-                   c_values: np.ndarray, c_counts: np.ndarray, ticks: int, f_high: float, f_cmd0: int,
-                   buf: np.ndarray) -> None:
+def _advance_ticks(z: np.ndarray, squares: tuple[np.ndarray, np.ndarray, np.ndarray],
+                   commands: tuple[np.ndarray, np.ndarray, np.ndarray], ticks: int, f_high: float, f_cmd0: int,
+                   buf: np.ndarray, u: np.ndarray) -> None:
     """:func:`cosim.dynamics.controller.run_ticks` for one drone's fast state ``z`` (width,), in place.
 
-    ``rows, values, counts`` are the fast-state maps and ``c_*`` the command maps of :func:`sparse_maps`.
+    ``squares`` and ``commands`` are the stacks of :func:`sparse_rows`; ``buf`` and ``u``
+    are scratch of the width and of 4 ``ticks``.
     """
-    if _free(z, c_rows, c_values, c_counts, COMMANDS, 4 * ticks, f_high):
-        _times(z, rows, values, counts, STEP, buf)
+    if _free(z, commands, COMMANDS, 4 * ticks, f_high, u):
+        _times(z, squares, STEP, buf)
         return
-    _times(z, rows, values, counts, FIRST, buf)
+    _times(z, squares, FIRST, buf)
     for left in range(ticks - 1, -1, -1):
+        _product(z, commands, COMMAND, 4, u)
         for c in range(4):
-            z[f_cmd0 + c] = min(max(_dot(z, c_rows, c_values, c_counts, COMMAND, c), 0.0), f_high)
-        _times(z, rows, values, counts, TICK, buf)
-        if left and _free(z, c_rows, c_values, c_counts, REST_COMMANDS + left, 4 * left, f_high):
-            _times(z, rows, values, counts, REST + left, buf)
+            z[f_cmd0 + c] = min(max(u[c], 0.0), f_high)
+        _times(z, squares, TICK, buf)
+        if left and _free(z, commands, REST_COMMANDS + left, 4 * left, f_high, u):
+            _times(z, squares, REST + left, buf)
             return
 
 
 @jit
-def _dot(z: np.ndarray, rows: np.ndarray, values: np.ndarray, counts: np.ndarray, m: int, c: int) -> float:
-    """``z @ A[:, c]`` for the sparse map ``m`` of a stack."""
-    acc = 0.0
-    for k in range(counts[m, c]):
-        acc += z[rows[m, c, k]] * values[m, c, k]
-    return acc
+def _product(z: np.ndarray, stack: tuple[np.ndarray, np.ndarray, np.ndarray], m: int, k: int,
+             out: np.ndarray) -> None:
+    """``out[:k] = z @ A`` for the map ``m`` (k columns) of a :func:`sparse_rows` stack.
+
+    Row by row, so the columns' sums are independent (fast) yet each is summed in
+    row order, as a dot product would: the numbers are those of the dense
+    column-by-column loop (zeros add nothing).
+    """
+    cols, values, counts = stack
+    out[:k] = 0.0
+    for r in range(z.shape[0]):
+        zr = z[r]
+        if zr != 0.0:
+            for j in range(counts[m, r]):
+                out[cols[m, r, j]] += zr * values[m, r, j]
 
 
 @jit
-def _free(z: np.ndarray, rows: np.ndarray, values: np.ndarray, counts: np.ndarray, m: int, k: int,
-          f_high: float) -> bool:
-    """Whether every motor command ``z @ commands[:, :k]`` (map ``m`` of the command stack) lies in [0, f_high]."""
+def _free(z: np.ndarray, stack: tuple[np.ndarray, np.ndarray, np.ndarray], m: int, k: int, f_high: float,
+          u: np.ndarray) -> bool:
+    """Whether every motor command ``z @ A`` (map ``m``, k columns) lies in [0, f_high] (``u``: scratch)."""
+    _product(z, stack, m, k, u)
     for c in range(k):
-        acc = _dot(z, rows, values, counts, m, c)
-        if acc < 0.0 or acc > f_high:
+        if u[c] < 0.0 or u[c] > f_high:
             return False
     return True
 
 
 @jit
-def _times(z: np.ndarray, rows: np.ndarray, values: np.ndarray, counts: np.ndarray, m: int, buf: np.ndarray) -> None:
-    """``z = z @ A`` in place for the sparse square map ``m`` of a stack (``buf``: scratch of z's length)."""
-    for c in range(z.shape[0]):
-        buf[c] = _dot(z, rows, values, counts, m, c)
+def _times(z: np.ndarray, stack: tuple[np.ndarray, np.ndarray, np.ndarray], m: int, buf: np.ndarray) -> None:
+    """``z = z @ A`` in place for the square map ``m`` of a stack (``buf``: scratch of z's length)."""
+    _product(z, stack, m, z.shape[0], buf)
     z[:] = buf
 
 
@@ -101,8 +110,8 @@ def _control(q: np.ndarray, v_sp: np.ndarray, v_est: np.ndarray, pid: np.ndarray
              yaw_sp_plus_pi: np.ndarray, velocity: np.ndarray, wind: np.ndarray, motor_noise: np.ndarray,
              R0: np.ndarray, angles: np.ndarray, dv: np.ndarray, level: np.ndarray, off: np.ndarray,
              frozen: np.ndarray, f_high: np.ndarray, dt: float, kp: np.ndarray, ki: np.ndarray, out_low: np.ndarray,
-             out_high: np.ndarray, thrust_base: float, gyro_coef: np.ndarray, rows: np.ndarray, values: np.ndarray,
-             counts: np.ndarray, c_rows: np.ndarray, c_values: np.ndarray, c_counts: np.ndarray,
+             out_high: np.ndarray, thrust_base: float, gyro_coef: np.ndarray,
+             squares: tuple[np.ndarray, np.ndarray, np.ndarray], commands: tuple[np.ndarray, np.ndarray, np.ndarray],
              ticks: int, i_low: np.ndarray, i_high: np.ndarray, inv_dt_mass: float, inv_mass: float,
              drag_dv: np.ndarray, gravity_dv: float) -> None:
     """The controlled part of the step: fills ``R0``, ``angles``, ``dv``; advances ``pid`` and ``z``.
@@ -111,7 +120,7 @@ def _control(q: np.ndarray, v_sp: np.ndarray, v_est: np.ndarray, pid: np.ndarray
     (which restores the rest); their ``dv`` is zero.
     """
     buf = np.empty(z.shape[1])
-    u = np.empty(3)
+    u = np.empty(max(3, 4 * ticks))
     f_cmd0 = z.shape[1] - 4
     for i in range(q.shape[0]):
         R = R0[i]
@@ -147,7 +156,7 @@ def _control(q: np.ndarray, v_sp: np.ndarray, v_est: np.ndarray, pid: np.ndarray
         zi[30], zi[31], zi[32] = gyro_coef[0] * w1 * w2, gyro_coef[1] * w2 * w0, gyro_coef[2] * w0 * w1
         for m in range(4):
             zi[18 + m] += zi[18 + m] * motor_noise[i, m]
-        _advance_ticks(zi, rows, values, counts, c_rows, c_values, c_counts, ticks, f_high[i], f_cmd0, buf)
+        _advance_ticks(zi, squares, commands, ticks, f_high[i], f_cmd0, buf, u)
         for k in range(6):
             zi[9 + k] = min(max(zi[9 + k], i_low[k]), i_high[k])
         impulse = zi[28]
@@ -220,8 +229,8 @@ def step(q: np.ndarray, v_sp: np.ndarray, v_est: np.ndarray, pid: np.ndarray, z:
          R0: np.ndarray, angles: np.ndarray, dv: np.ndarray, wind: np.ndarray, level: np.ndarray, off: np.ndarray,
          frozen: np.ndarray, live: np.ndarray, f_high: np.ndarray, margin: np.ndarray, hits: np.ndarray,
          decay: float, dt: float, kp: np.ndarray, ki: np.ndarray, out_low: np.ndarray, out_high: np.ndarray,
-         thrust_base: float, gyro_coef: np.ndarray, rows: np.ndarray, values: np.ndarray, counts: np.ndarray,
-         c_rows: np.ndarray, c_values: np.ndarray, c_counts: np.ndarray, ticks: int,
+         thrust_base: float, gyro_coef: np.ndarray, squares: tuple[np.ndarray, np.ndarray, np.ndarray],
+         commands: tuple[np.ndarray, np.ndarray, np.ndarray], ticks: int,
          i_low: np.ndarray, i_high: np.ndarray, inv_dt_mass: float, inv_mass: float, drag_dv: np.ndarray,
          gravity_dv: float, collide2: float, rotor: float, tan_cone: float, downwash_gain: float,
          downwash_dv: float) -> int:
@@ -239,8 +248,7 @@ def step(q: np.ndarray, v_sp: np.ndarray, v_est: np.ndarray, pid: np.ndarray, z:
             gust[i, k] = gust[i, k] * decay + kick[i, k]
             wind[i, k] = wind_mean[k] + gust[i, k]
     _control(q, v_sp, v_est, pid, z, yaw_sp_plus_pi, velocity, wind, motor_noise, R0, angles, dv, level, off, frozen,
-             f_high, dt, kp, ki, out_low, out_high, thrust_base, gyro_coef, rows, values, counts, c_rows, c_values,
-             c_counts, ticks, i_low, i_high, inv_dt_mass, inv_mass, drag_dv, gravity_dv)
+             f_high, dt, kp, ki, out_low, out_high, thrust_base, gyro_coef, squares, commands, ticks, i_low, i_high, inv_dt_mass, inv_mass, drag_dv, gravity_dv)
     count = 0
     if n > 1:
         count = _pairs(position, velocity, z, live, dv, margin, hits, dt, collide2, rotor, tan_cone, downwash_gain,

@@ -74,6 +74,7 @@ def predict(x: np.ndarray, P: np.ndarray, q: np.ndarray, R: np.ndarray, f: np.nd
     S = np.empty((3, 3))
     A = np.empty((3, 3))
     Fa = np.empty((9, 3))
+    a = np.empty(3)
     for i in range(n):
         if not flying[i]:
             continue
@@ -87,7 +88,6 @@ def predict(x: np.ndarray, P: np.ndarray, q: np.ndarray, R: np.ndarray, f: np.nd
         _quat_exp(omega[i, 0] * dt, omega[i, 1] * dt, omega[i, 2] * dt, e)
         _quat_mul(q0, e, q1)
         rotation_into(q1, R1)
-        a = np.empty(3)
         for r in range(3):
             a[r] = R1[r, 0] * f[i, 0] + R1[r, 1] * f[i, 1] + R1[r, 2] * f[i, 2]
         a[2] -= gravity
@@ -124,22 +124,40 @@ def predict(x: np.ndarray, P: np.ndarray, q: np.ndarray, R: np.ndarray, f: np.nd
                     Fa[r, c] = F[r, 6] * A[0, c] + F[r, 7] * A[1, c] + F[r, 8] * A[2, c]
             F[:, 6:] = Fa
         Pi = P[i]
-        _product(F, Pi, FP)
-        _product(FP, F.T, Pi)
+        _sandwich(F, Pi, FP)
         for k in range(9):
             Pi[k, k] += Q[k]
         _condition(Pi)
 
 
+# Columns where row r of the transition matrix F can be non-zero (ekf.transition_matrix):
+# position rows (itself, its velocity, attitude), velocity rows (itself, attitude), attitude rows.
+_F_COLUMNS = np.array([[0, 3, 6, 7, 8], [1, 4, 6, 7, 8], [2, 5, 6, 7, 8],
+                       [3, 6, 7, 8, 0], [4, 6, 7, 8, 0], [5, 6, 7, 8, 0],
+                       [6, 7, 8, 0, 0], [6, 7, 8, 0, 0], [6, 7, 8, 0, 0]])
+_F_COUNTS = np.array([5, 5, 5, 4, 4, 4, 3, 3, 3])
+
+
 @jit
-def _product(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
-    """``out = A @ B`` for small matrices (``out`` must not alias them)."""
-    for r in range(A.shape[0]):
-        for c in range(B.shape[1]):
+def _sandwich(F: np.ndarray, P: np.ndarray, FP: np.ndarray) -> None:
+    """``P = F P F^T`` in place (9, 9), summing only F's possible non-zeros (``FP``: scratch).
+
+    Each entry is summed in the order of the dense products (zeros add nothing).
+    """
+    for r in range(9):
+        for c in range(9):
             acc = 0.0
-            for k in range(A.shape[1]):
-                acc += A[r, k] * B[k, c]
-            out[r, c] = acc
+            for k in range(_F_COUNTS[r]):
+                j = _F_COLUMNS[r, k]
+                acc += F[r, j] * P[j, c]
+            FP[r, c] = acc
+    for r in range(9):
+        for c in range(9):
+            acc = 0.0
+            for k in range(_F_COUNTS[c]):
+                j = _F_COLUMNS[c, k]
+                acc += FP[r, j] * F[c, j]
+            P[r, c] = acc
 
 
 @jit
