@@ -7,7 +7,8 @@ runs the velocity loop on the drones' estimates, then the 500 Hz attitude and
 rate ticks with the plant, then advances attitude, velocity and position, and
 finally applies ground contact and crash detection, for all drones at once.
 
-What each drone does follows its status and failure mode:
+What each drone does follows its status and failure mode
+(:func:`cosim.dynamics.roles.make_plan`):
 
 - flying: flies the firmware app's velocity setpoint;
 - failed, ``land``: flies ``(0, 0, -landing_speed_m_s)``; its motors stop on the floor;
@@ -21,18 +22,15 @@ What each drone does follows its status and failure mode:
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from cosim.config.models import DynamicsConfig, FailMode
 from cosim.dynamics import PositionEstimate, quadrotor_kernel
-from cosim.dynamics.controller import (
-    Gains, TickMaps, Watchdog, run_ticks, velocity_loop, watchdog_phase, wrap_yaw_error,
-)
+from cosim.dynamics.controller import Gains, TickMaps, run_ticks, velocity_loop, wrap_yaw_error
 from cosim.dynamics.disturbances import Disturbances, downwash_force
+from cosim.dynamics.roles import Plan, make_plan
 from cosim.dynamics.rigid_body import (
     LAYOUT, N_FEATURES, Airframe, attitude_features, euler_angles, euler_zyx, gyroscopic_acceleration,
     level_with_yaw, plant_tick_matrix, rotate_by_increment, thrust_delta_v, thrust_maps,
@@ -42,7 +40,6 @@ from cosim.recorder import Variable
 from cosim.state import FloatArray, Status, SwarmState
 
 CrashSink = Callable[[int, str], None]
-BoolArray = NDArray[np.bool_]
 _Z = LAYOUT
 _CONTROLLER_STATE = slice(0, _Z.i_rate.stop)  # errors, previous errors and integrators
 
@@ -51,24 +48,6 @@ VARIABLES = (
     Variable("body_rate", ("agent", "axis"), "f8", "rad s-1", "true body angular rate about body x, y, z"),
     Variable("motor_thrust_total", ("agent",), "f8", "N", "sum of the four motor thrusts"),
 )
-
-
-@dataclass(frozen=True)
-class _Plan:
-    """Per-drone roles for the coming steps (recomputed when statuses or failures change)."""
-
-    simple: bool  # everyone flies the firmware's setpoint: the fast path
-    fly: BoolArray
-    hold: BoolArray
-    land: BoolArray
-    level: BoolArray
-    off: BoolArray
-    frozen: BoolArray
-    live: BoolArray  # may crash: neither absent nor crashed
-    f_high: FloatArray | float
-    f_high_each: FloatArray  # (n,) the same limits, one per drone (for the compiled step)
-    pair_mask: FloatArray  # (n, n): 0 for pairs of live drones, inf otherwise
-    until: float  # the plan holds until this time (next watchdog transition)
 
 
 class _Views:
@@ -138,7 +117,7 @@ class QuadrotorDynamics:
         self._steps = 0
         self._plan_key: tuple[int, int] = (-1, -1)
         self._plan_version = 0
-        self._plan: _Plan | None = None
+        self._plan: Plan | None = None
         self._pair_margin = -np.inf  # lower bound on (horizontal gap - reach of collisions and downwash), m
         dt, af = cfg.step_s, self.airframe
         self._tilt_map, self._axial_map = thrust_maps(dt, af.mass)
@@ -232,7 +211,7 @@ class QuadrotorDynamics:
         s.position += dt * (s.velocity + 0.5 * dv)  # trapezoidal: exact for a constant acceleration
         s.velocity += dv
         s.body_rate[:] = v.omega
-        self._finish(plan)
+        self._finish(plan, bool(s.position[:, 2].min() < 0.0), bool(v.cos_tilt.min() < self._cos_flip))
 
     def _kernel_constants(self) -> tuple[Any, ...]:
         """The constant arguments of :func:`~cosim.dynamics.quadrotor_kernel.step` after ``hits``, in order."""
@@ -244,34 +223,36 @@ class QuadrotorDynamics:
         return (self.disturbances.decay, cfg.step_s, np.diag(g.velocity[:3]).copy(), np.diag(g.velocity[3:]).copy(),
                 g.output_low, g.output_high, g.thrust_base, gyro_coef, squares, commands, m.ticks, self._i_low,
                 self._i_high, float(self._tilt_map[1, 0]), float(self._axial_map[2]), self._drag_dv, float(self._gravity_dv[2]), self._collide2,
-                cfg.quadrotor.rotor_radius_m, self._tan_cone, cfg.disturbances.downwash_gain, cfg.step_s / af.mass)
+                cfg.quadrotor.rotor_radius_m, self._tan_cone, cfg.disturbances.downwash_gain, cfg.step_s / af.mass,
+                self._cos_flip)
 
-    def _step_compiled(self, command: FloatArray, estimate: PositionEstimate, plan: _Plan) -> None:
+    def _step_compiled(self, command: FloatArray, estimate: PositionEstimate, plan: Plan) -> None:
         """:meth:`step` by the compiled kernel: same draws, same order, same roles."""
         s, v, d = self.state, self._views, self.disturbances
         v_sp = command if plan.simple else self._setpoints(command, plan)
         kicks, noise = d.kicks(), d.motor_noise()
-        hits = quadrotor_kernel.step(
+        hits, below, flipped = quadrotor_kernel.step(
             s.attitude, v_sp, estimate.velocity(), self.velocity_pid, self.z, self._yaw_sp_plus_pi, s.position,
             s.velocity, s.acceleration, s.body_rate, d.gust, self._zeros3 if kicks is None else kicks, d.wind_mean,
             self._zeros4 if noise is None else noise, v.R0, self._angles, self._dv, self._wind, plan.level, plan.off,
             plan.frozen, plan.live, plan.f_high_each, self._margin, self._hits, *self._kernel_args)
-        for i, j in self._hits[:hits]:
-            self._crash(int(i), "collision")
-            self._crash(int(j), "collision")
-        self._finish(plan)
+        if hits:
+            for i, j in self._hits[:hits]:
+                self._crash(int(i), "collision")
+                self._crash(int(j), "collision")
+        self._finish(plan, below, flipped)
 
-    def _finish(self, plan: _Plan) -> None:
-        """Ground contact and flips after the step; count it."""
-        s, v = self.state, self._views
-        if s.position[:, 2].min() < 0.0:
+    def _finish(self, plan: Plan, below: bool, flipped: bool) -> None:
+        """Ground contact and flips after the step (if any drone is ``below`` the floor or ``flipped``); count it."""
+        s = self.state
+        if below:
             self._ground(plan)
-        if v.cos_tilt.min() < self._cos_flip:
-            self._flips(plan, v.cos_tilt)
+        if flipped:
+            self._flips(plan, self._views.cos_tilt)
         s.version += 1
         self._steps += 1
 
-    def _hold_back(self, plan: _Plan, dv: FloatArray, z0: FloatArray, q0: FloatArray) -> None:
+    def _hold_back(self, plan: Plan, dv: FloatArray, z0: FloatArray, q0: FloatArray) -> None:
         """Absent drones keep their state; drones with motors off forget their controller state."""
         frozen, z = plan.frozen, self.z
         z[frozen] = z0[frozen]
@@ -280,44 +261,23 @@ class QuadrotorDynamics:
         z[plan.off, _CONTROLLER_STATE] = 0.0
         self.velocity_pid[plan.off] = 0.0
 
-    def _current_plan(self, now: float) -> _Plan:
+    def _current_plan(self, now: float) -> Plan:
         key = (self.state.status_version, self._plan_version)
         if self._plan is None or key != self._plan_key or now >= self._plan.until:
-            self._plan, self._plan_key = self._make_plan(now), key
+            crashed = self.crashed | (self.state.status == Status.CRASHED)
+            self._plan = make_plan(self.state.status, crashed, self.fail_mode, self.landed, now - self._last_fresh,
+                                   now, self.cfg.controller, self.airframe.f_max)
+            self._plan_key = key
             self._pair_margin = self._margin[0] = -np.inf  # who counts in the pairs may have changed
         return self._plan
 
-    def _make_plan(self, now: float) -> _Plan:
-        status = self.state.status
-        crashed = self.crashed | (status == Status.CRASHED)
-        failed = (status == Status.FAILED) & ~crashed
-        modes = np.array([m == FailMode.FALL for m in self.fail_mode], dtype=bool)
-        fall, land = failed & modes, failed & ~modes
-        elapsed = now - self._last_fresh
-        phase = np.where(fall, watchdog_phase(elapsed, self.cfg.controller), Watchdog.FRESH)
-        frozen = status == Status.ABSENT
-        fly = (status == Status.FLYING) & ~crashed
-        off = crashed | frozen | (fall & (phase == Watchdog.CUT)) | (land & self.landed)
-        live = ~frozen & ~crashed
-        pair_mask = np.where(live[:, None] & live[None, :], 0.0, np.inf)
-        np.fill_diagonal(pair_mask, np.inf)
-        c = self.cfg.controller
-        pending = elapsed[fall & (phase < Watchdog.CUT)]
-        next_edge = np.where(pending < c.watchdog_level_s, c.watchdog_level_s, c.watchdog_cutoff_s)
-        until = now + float((next_edge - pending).min()) if pending.size else np.inf
-        simple = bool(fly.all())
-        f_high_each = np.where(off, 0.0, self.airframe.f_max)
-        f_high: FloatArray | float = self.airframe.f_max if simple else f_high_each[:, None]
-        return _Plan(simple, fly, fall & ~off, land & ~off, fall & (phase == Watchdog.LEVEL), off, frozen, live,
-                     f_high, f_high_each, pair_mask, until)
-
-    def _setpoints(self, command: FloatArray, plan: _Plan) -> FloatArray:
+    def _setpoints(self, command: FloatArray, plan: Plan) -> FloatArray:
         """Velocity setpoints by role."""
         v_sp = np.where(plan.hold[:, None], self._held, command)
         v_sp[plan.land] = (0.0, 0.0, -self.cfg.landing_speed_m_s)
         return v_sp
 
-    def _pairs(self, plan: _Plan, dv: FloatArray) -> None:
+    def _pairs(self, plan: Plan, dv: FloatArray) -> None:
         """Collisions between live drones, and the downwash added to ``dv`` (n, 3).
 
         The pairwise geometry is skipped while no pair can have come within reach
@@ -349,11 +309,11 @@ class QuadrotorDynamics:
             self._crash(int(i), "collision")
             self._crash(int(j), "collision")
 
-    def _flips(self, plan: _Plan, cos_tilt: FloatArray) -> None:
+    def _flips(self, plan: Plan, cos_tilt: FloatArray) -> None:
         for i in np.flatnonzero((cos_tilt < self._cos_flip) & plan.live):
             self._crash(int(i), "flip")
 
-    def _ground(self, plan: _Plan) -> None:
+    def _ground(self, plan: Plan) -> None:
         """The floor stops whatever reaches it; hitting it too fast is a crash; landed drones cut motors."""
         s = self.state
         on = np.flatnonzero(s.position[:, 2] < 0.0)

@@ -233,14 +233,19 @@ def step(q: np.ndarray, v_sp: np.ndarray, v_est: np.ndarray, pid: np.ndarray, z:
          commands: tuple[np.ndarray, np.ndarray, np.ndarray], ticks: int,
          i_low: np.ndarray, i_high: np.ndarray, inv_dt_mass: float, inv_mass: float, drag_dv: np.ndarray,
          gravity_dv: float, collide2: float, rotor: float, tan_cone: float, downwash_gain: float,
-         downwash_dv: float) -> int:
-    """One whole step of every drone, in place; returns the number of colliding pairs (in ``hits``).
+         downwash_dv: float, cos_flip: float) -> tuple[int, bool, bool]:
+    """One whole step of every drone, in place.
 
     As ``QuadrotorDynamics.step`` on the NumPy path: the gusts (Ornstein-Uhlenbeck,
     ``gust = decay gust + kick``), the controlled part (:func:`_control`), the pairs
     (:func:`_pairs`), motors-off drones forgetting their controller state, and the
     end of the step (:func:`_integrate`). Ground contact and flips are left to the
     caller (they need the NumPy reference's bookkeeping and are rare).
+
+    Returns
+    -------
+    The number of colliding pairs (in ``hits``); whether any drone is below the floor;
+    whether any drone started the step tilted past ``acos(cos_flip)``.
     """
     n = q.shape[0]
     for i in range(n):
@@ -248,7 +253,8 @@ def step(q: np.ndarray, v_sp: np.ndarray, v_est: np.ndarray, pid: np.ndarray, z:
             gust[i, k] = gust[i, k] * decay + kick[i, k]
             wind[i, k] = wind_mean[k] + gust[i, k]
     _control(q, v_sp, v_est, pid, z, yaw_sp_plus_pi, velocity, wind, motor_noise, R0, angles, dv, level, off, frozen,
-             f_high, dt, kp, ki, out_low, out_high, thrust_base, gyro_coef, squares, commands, ticks, i_low, i_high, inv_dt_mass, inv_mass, drag_dv, gravity_dv)
+             f_high, dt, kp, ki, out_low, out_high, thrust_base, gyro_coef, squares, commands, ticks, i_low, i_high,
+             inv_dt_mass, inv_mass, drag_dv, gravity_dv)
     count = 0
     if n > 1:
         count = _pairs(position, velocity, z, live, dv, margin, hits, dt, collide2, rotor, tan_cone, downwash_gain,
@@ -258,7 +264,11 @@ def step(q: np.ndarray, v_sp: np.ndarray, v_est: np.ndarray, pid: np.ndarray, z:
             z[i, :15] = 0.0  # errors, previous errors and integrators
             pid[i, :] = 0.0
     _integrate(q, z, dv, position, velocity, acceleration, body_rate, frozen, dt)
-    return count
+    below, flipped = False, False
+    for i in range(n):
+        below = below or position[i, 2] < 0.0
+        flipped = flipped or R0[i, 2, 2] < cos_flip
+    return count, below, flipped
 
 
 @jit
