@@ -252,8 +252,9 @@ Truth = Callable[[float], tuple[FloatArray, FloatArray, FloatArray, FloatArray, 
 class _Harness:
     """The estimator in a kernel of its own; ``truth(t) -> (p, v, a, q, body_rate)`` drives the state.
 
-    Like the world's dynamics, the state written at time t is the one at t + 10 ms and the
-    estimator, scheduled first, reads it at its next tick.
+    Like the world's dynamics, the step at time t writes the state of t + 10 ms; the
+    estimator's tick for that instant runs at the end of t, so between instants the
+    state and the estimate are of the same time.
     """
 
     def __init__(self, n: int, truth: Truth, seed: int = 1, compiled: bool | None = None,
@@ -267,7 +268,6 @@ class _Harness:
             self.state.set_status(i, Status.FLYING)
 
         def step(k: int) -> None:
-            self.seen = self.state.position.copy()  # what the estimator's tick at this instant used
             self._write(0.01 * (k + 1))
             self.env.timeout(0.01 * (k + 1) - self.env.now).callbacks.append(lambda _ev: step(k + 1))
         self.env.timeout(0.0).callbacks.append(lambda _ev: step(0))
@@ -278,8 +278,8 @@ class _Harness:
         s.version += 1
 
     def error(self) -> FloatArray:
-        """Estimate minus the truth of the same instant (the state already holds the next step's)."""
-        return self.est.position() - self.seen
+        """Estimate minus the truth of the same instant (call between instants, after ``env.run``)."""
+        return self.est.position() - self.state.position
 
 
 def _hover(n: int, spacing: float = 0.8) -> Truth:
@@ -290,8 +290,7 @@ def _hover(n: int, spacing: float = 0.8) -> Truth:
 def test_converges_from_a_wrong_start() -> None:
     """From a prior 0.5 m off (the firmware's covariance) to millimetres within a second."""
     h = _Harness(1, _hover(1))
-    h.env.run(0.005)
-    h.est.position()  # the reset at take-off
+    h.est.position()  # the reset at take-off, before the first tick
     h.est.x[0, POS] += [0.3, -0.3, 0.25]
     h.env.run(1.0)
     assert np.linalg.norm(h.error()) < 5e-3
@@ -337,7 +336,7 @@ def test_tracks_a_banked_turn_with_yaw_rotation() -> None:
     while h.env.now < 8.0:
         h.env.run(h.env.now + 0.1)
         errors.append(np.linalg.norm(h.error()))
-        turn = attitude(round(h.env.now, 2) - dt).inv() * Rotation.from_matrix(h.est.R[0])
+        turn = attitude(round(h.env.now, 2)).inv() * Rotation.from_matrix(h.est.R[0])
         attitude_errors.append(np.abs(turn.as_rotvec()))
     # sweeps land on the state of the last prediction: at 0.8 m/s the estimate leads by ~4 mm
     assert np.sqrt(np.mean(np.square(errors))) < 6e-3
@@ -366,8 +365,7 @@ def test_compiled_tick_equals_the_numpy_reference(lighthouse: dict[str, object])
     runs = []
     for compiled in (False, True):
         h = _Harness(4, _hover(4, spacing=0.3), compiled=compiled, **lighthouse)  # close: drones occlude
-        h.env.run(0.005)
-        h.est.position()
+        h.est.position()  # the reset, then a wrong start
         h.est.x[0, POS] += [0.3, -0.2, 0.1]
         h.env.run(1.5)
         h.state.set_status(2, Status.ABSENT)
@@ -432,7 +430,7 @@ def test_geometry_error_makes_the_error_systematic_not_the_jitter() -> None:
             h.env.run(h.env.now + 0.01)
             estimates.append(h.est.position()[0].copy())
         e = np.array(estimates)
-        rows.append((np.linalg.norm(e.mean(axis=0) - h.seen[0]), np.sqrt((np.diff(e, axis=0) ** 2).sum(1).mean())))
+        rows.append((np.linalg.norm(e.mean(axis=0) - h.state.position[0]), np.sqrt((np.diff(e, axis=0) ** 2).sum(1).mean())))
     (bias_exact, jitter_exact), (bias_skewed, jitter_skewed) = rows
     assert bias_exact < 2e-3 and 5e-3 < bias_skewed < 0.05
     assert jitter_exact < 1.5e-3 and jitter_skewed < 1.5e-3

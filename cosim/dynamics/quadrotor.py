@@ -168,6 +168,11 @@ class QuadrotorDynamics:
         self._yaw_sp_plus_pi[agent] = yaw_rad + np.pi
 
     @property
+    def time_s(self) -> float:
+        """The instant of the state the steps so far have left, s (``steps * step_s``)."""
+        return self._steps * self.cfg.step_s
+
+    @property
     def yaw_setpoint(self) -> FloatArray:
         """Heading each drone holds, (n,) rad (its heading when it started)."""
         return self._yaw_sp_plus_pi - np.pi

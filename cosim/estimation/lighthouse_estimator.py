@@ -17,9 +17,16 @@ Sweep times are exact (each rotor has its channel's period and a random
 phase) and the truth is taken where the drone was at the sweep, but, as in the
 firmware, the update lands on the state of the last prediction (up to 10 ms
 older) before the next prediction carries it on: in motion the estimate leads
-the truth by the speed times 0..10 ms (5 ms on average). The tick runs before
-the dynamics at the same instant (it is scheduled first), so it sees the state
-the last dynamics step produced.
+the truth by the speed times 0..10 ms (5 ms on average).
+
+Timing: the dynamics step at ``t`` leaves the truth of ``t + step_s`` in the
+state. The tick that estimates the instant ``T`` needs that truth (the IMU over
+the step that ends at ``T``, the sweeps up to ``T``), so it runs at the end of
+the dynamics instant ``T - step_s``, after every other event there
+(:class:`_Late`). Between two dynamics steps the truth and the estimate are then
+of the same instant, and anything that reads both (the recorder's samples) sees
+them side by side; the firmware reads the estimate of the instant the radio
+takes its positions from. The first tick (``T = 0``) runs first at ``t = 0``.
 
 Drones that do not fly are neither predicted nor measured; their estimate
 stays where it was. With ``sweep.geometry_error_*`` the drones use slightly
@@ -46,6 +53,16 @@ from cosim.rng import stream
 from cosim.state import FloatArray, Status, SwarmState
 
 THROTTLE_EVALUATION_S = 0.1  # lighthouse_throttle.c: evaluationIntervalMs
+LATE = simpy.core.NORMAL + 1  # SimPy priority: after the normal events of the same instant
+
+
+class _Late(simpy.events.Timeout):
+    """A timeout that fires after every normal event scheduled for its instant (SimPy orders by priority first)."""
+
+    def __init__(self, env: simpy.Environment, delay: float) -> None:
+        # Timeout's own initialisation, at priority LATE instead of NORMAL
+        self.env, self.callbacks, self._value, self._delay, self._ok = env, [], None, delay, True
+        env.schedule(self, LATE, delay)
 
 
 class LighthouseEstimator:
@@ -78,6 +95,8 @@ class LighthouseEstimator:
         phase = stream(entropy, "estimator.lighthouse.phase")
         self._next_sweep_s = np.array([phase.uniform(0.0, s.period_s) for s in self.stations])
         self._env: simpy.Environment | None = None
+        self._step_s = cfg.dynamics.step_s
+        self._time_s = 0.0
         # filter state of every drone; the prior before take-off is the formation spot
         self.x = np.zeros((n, 9))
         self.x[:, POS] = state.position
@@ -116,15 +135,30 @@ class LighthouseEstimator:
         return self.x[:, VEL]
 
     def attach(self, env: simpy.Environment) -> None:
-        """Tick at ``ekf.predict_rate_hz`` from t = 0, times from the tick count (no drift)."""
+        """Tick at ``ekf.predict_rate_hz``: the estimate of ``T = k dt`` at the end of the instant ``T - step_s``.
+
+        Times come from the tick count (no drift); when ``T - step_s`` is a whole number of
+        dynamics steps it is computed as the dynamics compute their instants, so that the
+        two land on the same floating-point time.
+        """
         self._env = env
-        dt = self.params.dt_s
+        dt, step = self.params.dt_s, self._step_s
+
+        def at(k: int) -> float:
+            raw = k * dt - step
+            steps = round(raw / step)
+            return steps * step if abs(steps * step - raw) <= 1e-9 * step else raw
 
         def tick(k: int) -> None:
-            self._tick(float(env.now))
-            env.timeout((k + 1) * dt - env.now).callbacks.append(lambda _ev: tick(k + 1))
+            self._tick(k * dt)
+            _Late(env, max(at(k + 1), 0.0) - env.now).callbacks.append(lambda _ev: tick(k + 1))
 
         env.timeout(0.0).callbacks.append(lambda _ev: tick(0))
+
+    @property
+    def time_s(self) -> float:
+        """The instant the current estimates are of, s (that of the last prediction)."""
+        return self._time_s
 
     # -- recording ----------------------------------------------------------------------------
 
@@ -184,6 +218,7 @@ class LighthouseEstimator:
         self._present = s.status != Status.ABSENT  # who can block a line of sight
 
     def _tick(self, t: float) -> None:
+        self._time_s = t
         if self._status_seen != self.state.status_version:
             self._sync_status()
         if self.compiled:
