@@ -20,6 +20,9 @@ FAIL_AND_REJOIN = ('events=[{at_s = 3.0, kind = "fail", drone = "cf2", mode = "f
 VARIANTS = {
     "ema_velocity_dual": [],
     "midpoint_rule": ["firmware.desync_rule=midpoint", FAIL_AND_REJOIN],
+    # near the 94 slots at 250 kbit/s, lossy, drifting: re-slots, conflicts and spreading all happen
+    "slotted_saturated": ["formation.kind=grid", "formation.count=80", "radio.data_rate=250K",
+                          "oscillator.clock_drift_ppm=20.0", FAIL_AND_REJOIN],
     "none_position_step": ["swarming.smoothing=none", "swarming.setpoint=position_step"],
     "ma10_position": ["swarming.smoothing=moving_average", "swarming.smoothing_window=10",
                       "swarming.setpoint=position"],
@@ -32,12 +35,17 @@ VARIANTS = {
 }
 
 
+SLOT_KEYS = {"heard", "next_fire", "target", "nacks", "uniform", "n_reslots"}
+
+
 def _state(world: World) -> dict[str, np.ndarray]:
     fw, s = world.firmware, world.state
     return {"position": s.position, "velocity": s.velocity, "acceleration": s.acceleration,
             "theta0": fw.theta0, "psi0": fw.psi0, "smoothed": fw.smoother.value, "velocity_xy": fw.velocity_xy,
             "carrot_xy": fw.carrot_xy, "slot_s": fw.slot_s, "last_heard": fw.last_heard,
-            **({"heard": fw.slotted.heard, "next_fire": fw.slotted.next_fire} if fw.slotted is not None else {})}
+            **({"heard": fw.slotted.heard, "next_fire": fw.slotted.next_fire, "target": fw.slotted.target,
+                "nacks": fw.slotted.nacks, "uniform": fw.slotted.uniform,
+                "n_reslots": np.array(fw.slotted.n_reslots)} if fw.slotted is not None else {})}
 
 
 @pytest.mark.parametrize("name", sorted(VARIANTS))
@@ -53,7 +61,12 @@ def test_compiled_run_equals_the_numpy_reference(name: str) -> None:
         assert world.attrs()["firmware_code"] == world.attrs()["kinematic_step_code"] == code
     reference, compiled = _state(worlds[False]), _state(worlds[True])
     for key, value in reference.items():
-        np.testing.assert_allclose(compiled[key], value, rtol=0, atol=1e-9, err_msg=key)
+        if key in SLOT_KEYS:  # the slot bookkeeping does no maths that could round differently
+            np.testing.assert_array_equal(compiled[key], value, err_msg=key)
+        else:
+            np.testing.assert_allclose(compiled[key], value, rtol=0, atol=1e-9, err_msg=key)
+    if name == "slotted_saturated":
+        assert reference["n_reslots"] > 20  # the re-slot draws were exercised
 
 
 def test_compiled_speed_limit_is_clip_norm() -> None:

@@ -44,7 +44,7 @@ from numpy.typing import NDArray
 from cosim.analysis.theory import tdma_slots
 from cosim.config.models import CouplingStart, DesyncRule, SetpointMode, SimConfig, Smoothing, TxSchedule
 from cosim.dynamics.kinematic import limit_speed
-from cosim.firmware import kernels
+from cosim.firmware import kernels, slotted_kernels
 from cosim.firmware.coupling import TWO_PI, desync_shift, swarm_displacement, wrap_phase
 from cosim.firmware.payload import PULSE_BYTES, Pulse, decode_pulse, encode_pulse
 from cosim.firmware.slotted import NO_SENDER, SlottedDesync
@@ -129,6 +129,10 @@ class SwarmFirmware:
             rngs = [stream(entropy, "firmware.reslot", i) for i in range(n)]
             self.slotted = SlottedDesync(self.tx_period, slots, fw.desync_nack_rounds, fw.desync_memory_periods,
                                          fw.desync_alpha, rngs)
+            # the compiled twin's packed scalars and scratch occupancy
+            self._slot_ints = np.array([slots, fw.desync_nack_rounds], dtype=np.int64)
+            self._slot_floats = np.array([fw.desync_memory_periods, fw.desync_alpha])
+            self._occupied = np.zeros(slots, dtype=np.bool_)
         self.last_fire = np.full(n, -np.inf)
         self.prev_fire = np.full(n, -np.inf)
         self.last_heard = np.full(n, -np.inf)
@@ -260,7 +264,7 @@ class SwarmFirmware:
             self.theta0[agent] += self.omega[agent] * (t - self.theta_t[agent]) - TWO_PI
             self.theta_t[agent] = t
         elif self.slotted is not None:
-            if not self.slotted.fire(agent, t):
+            if not self._fire_slotted(agent, t):
                 self._arm(agent)
                 return
         else:
@@ -278,6 +282,39 @@ class SwarmFirmware:
                 own = np.array([agent])
                 self._apply_displacement(own, np.zeros((1, 2)), self._position()[own, :2])
         self._arm(agent)
+
+    def _fire_slotted(self, agent: int, t: float) -> bool:
+        """The slotted rule at drone ``agent``'s timer: True if it transmits now."""
+        sl = self.slotted
+        assert sl is not None
+        if not self.compiled:
+            sends = sl.fire(agent, t)
+            sl.refill([agent])
+            return sends
+        sends = slotted_kernels.fire(agent, t, sl.heard, sl.period_s, sl.last_fire, sl.target, sl.next_fire,
+                                     sl.awaiting, sl.nacks, sl.uniform, sl.n_used, self._slot_ints, self._slot_floats,
+                                     self._occupied) == 1
+        if not sends:
+            sl.n_reslots += 1
+            sl.refill([agent])
+        return sends
+
+    def _hear_slotted(self, idx: NDArray[np.intp], pulse: Pulse, t_sent: float, t: float) -> list[int]:
+        """The slotted rule's bookkeeping for receivers ``idx``; returns the drones to rearm (ascending)."""
+        sl = self.slotted
+        assert sl is not None
+        if not self.compiled:
+            rearm = sl.hear(idx, pulse.sender, t_sent, pulse.pred, t)
+            sl.refill(idx)
+            return rearm
+        count, reslots = slotted_kernels.hear(
+            idx, pulse.sender, t_sent, pulse.pred, t, sl.heard, sl.period_s, sl.last_fire, sl.target, sl.next_fire,
+            sl.awaiting, sl.nacks, sl.uniform, sl.n_used, self._slot_ints, self._slot_floats, self._occupied,
+            self._rearm)
+        if reslots:
+            sl.n_reslots += reslots
+            sl.refill(np.flatnonzero(sl.n_used))
+        return self._rearm[:count].tolist()
 
     def _fire_hidden(self, agent: int, t: float) -> None:
         self.prev_fire[agent], self.last_fire[agent] = self.last_fire[agent], t
@@ -314,7 +351,7 @@ class SwarmFirmware:
         else:
             self._receive_reference(idx, pulse, t, t_sent)
         if self.slotted is not None:
-            for agent in self.slotted.hear(idx, pulse.sender, t_sent, pulse.pred, t):
+            for agent in self._hear_slotted(idx, pulse, t_sent, t):
                 self._arm(agent)
 
     def _receive_reference(self, idx: NDArray[np.intp], pulse: Pulse, t: float, t_sent: float) -> None:

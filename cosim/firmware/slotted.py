@@ -97,6 +97,11 @@ class SlottedDesync:
     memory_periods : periods after which an unheard sender is forgotten (> 0).
     alpha : spreading step, as DESYNC's ``alpha``, in (0, 1].
     rngs : one generator per drone, for its re-slot draws.
+
+    Each drone keeps its next two uniform draws in ``uniform`` (``n_used`` of
+    them spent); they are replaced after every :meth:`fire` and :meth:`hear`,
+    so that a compiled twin (:mod:`cosim.firmware.slotted_kernels`) can spend
+    them without calling back and still draw the same numbers.
     """
 
     def __init__(self, period_s: FloatArray, n_slots: int, nack_rounds: int, memory_periods: float,
@@ -114,6 +119,8 @@ class SlottedDesync:
         self.next_fire = np.full(n, np.inf)
         self.awaiting = np.zeros(n, dtype=bool)
         self.nacks = np.zeros(n, dtype=np.int64)
+        self.uniform = np.array([rng.random(POOL) for rng in rngs]).reshape(n, POOL)
+        self.n_used = np.zeros(n, dtype=np.int64)
         self.n_reslots = 0
 
     def grid_s(self, agent: int) -> float:
@@ -148,6 +155,14 @@ class SlottedDesync:
         self.awaiting[agent] = True
         return True
 
+    def refill(self, agents: NDArray[np.intp] | list[int]) -> None:
+        """Replace the spent draws of ``agents`` (ascending) from their streams, oldest unspent first."""
+        for i in agents:
+            spent = int(self.n_used[i])
+            if spent:
+                self.uniform[i] = np.concatenate((self.uniform[i, spent:], self._rngs[i].random(spent)))
+                self.n_used[i] = 0
+
     def _taken(self, agent: int, t: float, t_ref: float) -> IntArray:
         """Slots (relative to ``t_ref``) of the senders ``agent`` heard within its memory."""
         row = self.heard[agent]
@@ -164,7 +179,9 @@ class SlottedDesync:
         choices = np.setdiff1d(np.arange(self.n_slots), taken)
         if stay or choices.size == 0:
             choices = np.union1d(choices, [0])
-        pick = int(choices[self._rngs[agent].integers(choices.size)])
+        draw = self.uniform[agent, self.n_used[agent]]
+        self.n_used[agent] += 1
+        pick = int(choices[min(int(draw * choices.size), choices.size - 1)])
         self.target[agent] = pick if pick >= earliest else pick + self.n_slots
         self.next_fire[agent] = self.last_fire[agent] + self.target[agent] * self.grid_s(agent)
         self.nacks[agent] = 0
@@ -227,6 +244,7 @@ class SlottedDesync:
         self.target[agent] = self.n_slots + move
 
 
+POOL = 2  # at most two re-slots per drone and call: a "not heard" one, then a slot conflict
 _NEAR_SLOTS = 2
 _REARM_NEAR_S = 1e-9  # below: float noise of the re-anchoring
 _REARM_FAR_S = 1e-7  # far below the slack of a slot at the TDMA limit (0.4 us at 2 Mbit/s)
