@@ -142,22 +142,23 @@ _F_COUNTS = np.array([5, 5, 5, 4, 4, 4, 3, 3, 3])
 def _sandwich(F: np.ndarray, P: np.ndarray, FP: np.ndarray) -> None:
     """``P = F P F^T`` in place (9, 9), summing only F's possible non-zeros (``FP``: scratch).
 
-    Each entry is summed in the order of the dense products (zeros add nothing).
+    ``FP = F P``, then ``P^T = F (F P)^T``: each entry is the dense products' sum, in their order
+    (zeros add nothing).
     """
+    _f_times(F, P, FP)
+    _f_times(F, FP.T, P.T)
+
+
+@jit
+def _f_times(F: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
+    """``out = F @ B`` (9, 9) over the columns where F's rows can be non-zero."""
     for r in range(9):
         for c in range(9):
             acc = 0.0
             for k in range(_F_COUNTS[r]):
                 j = _F_COLUMNS[r, k]
-                acc += F[r, j] * P[j, c]
-            FP[r, c] = acc
-    for r in range(9):
-        for c in range(9):
-            acc = 0.0
-            for k in range(_F_COUNTS[c]):
-                j = _F_COLUMNS[c, k]
-                acc += FP[r, j] * F[c, j]
-            P[r, c] = acc
+                acc += F[r, j] * B[j, c]
+            out[r, c] = acc
 
 
 @jit
