@@ -152,6 +152,53 @@ def set_attrs(obj: h5py.File | h5py.Group | h5py.Dataset, attrs: Mapping[str, An
         obj.attrs[key] = attr_value(key, value)
 
 
+MDC_BYTES_PER_GROWING_DATASET = 8 * 1024
+"""Metadata-cache bytes allowed per dataset that grows along its first axis.
+
+An append touches a dataset's object header and the root-to-last-leaf path of
+its chunk B-tree (two ~2.5 KiB nodes up to 4096 chunks, three up to 262144),
+so about 5-8 KiB each: in the N = 50 soak (31 growing datasets) the cache's
+hit rate was 0.997 at 4 KiB per dataset and 1.0 from 6 KiB on. Older B-tree
+leaves are never read again while writing and need not stay in memory."""
+
+# HDF5's H5C_incr__off, H5C_flash_incr__off and H5C_decr__off (h5py has no names for them)
+_RESIZE_OFF = 0
+
+
+def growing_datasets(f: h5py.File) -> int:
+    """Number of datasets in ``f`` whose first axis is unlimited."""
+    found: list[str] = []
+    f.visititems(lambda name, obj: found.append(name) if isinstance(obj, h5py.Dataset)
+                 and obj.maxshape and obj.maxshape[0] is None else None)
+    return len(found)
+
+
+def fix_metadata_cache(f: h5py.File, nbytes: int) -> None:
+    """Give HDF5's metadata cache of ``f`` the fixed size ``nbytes`` (no adaptive resizing).
+
+    HDF5 sizes the cache by the entries' bytes on disk and may grow it up to
+    32 MiB, but a chunk B-tree node (2-3 KiB on disk) takes ~18 KiB in memory
+    (65 keys of 272 bytes: room for 33 dimensions): with the default cache
+    (1-2 MiB of such nodes before it evicts, i.e. 10-16 MiB of memory) every
+    node of every growing chunk index stayed in memory, ~250 B per chunk
+    written (issue 7 soak: ~10 MiB over an hour at N = 50). A fixed
+    cache evicts the least recently used nodes once full, so the memory it
+    holds stays below ~8 x ``nbytes``.
+
+    Raises
+    ------
+    ValueError
+        If ``nbytes`` is below HDF5's smallest cache, 1 KiB.
+    """
+    if nbytes < 1024:
+        raise ValueError(f"metadata cache size must be >= 1024 bytes, got {nbytes!r}")
+    cfg = f.id.get_mdc_config()
+    cfg.set_initial_size = True
+    cfg.initial_size = cfg.min_size = cfg.max_size = nbytes
+    cfg.incr_mode = cfg.flash_incr_mode = cfg.decr_mode = _RESIZE_OFF
+    f.id.set_mdc_config(cfg)
+
+
 @dataclass(frozen=True)
 class LinkSpec:
     """Link-table layout (:mod:`cosim.h5links`): window length, s, and the most rows written."""

@@ -99,6 +99,8 @@ class Recorder:
             self._init_samples()
             self._frames = h5.FrameLog(self._file, self._agent_ids, store_outcome_matrix, flush_rows, links)
             self._events = h5.EventLog(self._file, self._agent_ids, flush_rows)
+            # the chunk indexes grow with the data; only their last nodes are needed for appending
+            h5.fix_metadata_cache(self._file, h5.MDC_BYTES_PER_GROWING_DATASET * h5.growing_datasets(self._file))
             self._file.flush()
         except BaseException:
             self._file.close()

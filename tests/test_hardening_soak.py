@@ -10,12 +10,22 @@ on must stay within the recorder's buffers once more (for HDF5's and
 h5py's transient conversion and compression buffers, each at most a block)
 plus 4 MiB of allocator slack. With HDF5's raw-data chunk cache on, RSS grew
 by about one block per flush here (13.8 MiB against a 7.6 MiB bound), which
-is why the recorder turns it off. Nothing about time is asserted."""
+is why the recorder turns it off. Nothing about time is asserted.
+
+That run writes too few chunks to see the slower growth of HDF5's metadata
+cache (~250 B of chunk-index nodes kept per chunk written, ~10 MiB in the
+N = 50 hour), so a second test writes 15000 one-chunk blocks
+through one recorder and bounds the C heap in use."""
 
 from __future__ import annotations
 
+import ctypes
 import sys
+import tempfile
+from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pytest
 
 from benchmarks.soak import recorder_buffer_bytes, soak, summary
@@ -39,9 +49,6 @@ def test_rss_after_the_warm_up_stays_within_the_recorder_buffers() -> None:
 
 def test_buffer_bytes_count_every_block() -> None:
     """The bound's basis: samples, frames and totals blocks of a recorder, counted from its arrays."""
-    import tempfile
-    from pathlib import Path
-
     from cosim.radio.outcomes import N_OUTCOMES
     from cosim.recorder import Recorder
     from cosim.world import DRONE_VARIABLES
@@ -55,3 +62,49 @@ def test_buffer_bytes_count_every_block() -> None:
     per_frame = 8 + 8 + 4 + 2 + 2 * 1  # start, end, sender, payload, codes
     totals = 2 * N_OUTCOMES * 8  # per agent and outcome, int64
     assert got == 100 * (per_row + per_frame) + totals
+
+
+class _Mallinfo2(ctypes.Structure):
+    _fields_ = [(name, ctypes.c_size_t) for name in
+                ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks", "fordblks",
+                 "keepcost")]
+
+
+def _heap_in_use() -> Any:
+    """A function returning glibc's bytes in use by malloc (``mallinfo2().uordblks``), or None without it."""
+    mallinfo2 = getattr(ctypes.CDLL(None), "mallinfo2", None)
+    if mallinfo2 is None:
+        return None
+    mallinfo2.restype = _Mallinfo2
+    return lambda: int(mallinfo2().uordblks)
+
+
+@pytest.mark.skipif(_heap_in_use() is None, reason="needs glibc's mallinfo2 (Linux, glibc >= 2.33)")
+def test_heap_stays_flat_while_the_chunk_indexes_grow() -> None:
+    """750 blocks of 4 rows (15000 chunks): from block 250 on the heap in use grows < 1 MiB.
+
+    With HDF5's default metadata cache every chunk-index node stays in memory:
+    +3.4 MiB over the measured span (~360 B per chunk); with the recorder's
+    fixed-size cache +0.05 MiB.
+    """
+    from cosim.recorder import Recorder
+    from cosim.world import DRONE_VARIABLES
+
+    heap, rows, blocks, n = _heap_in_use(), 4, 750, 2
+    rng = np.random.default_rng(1)
+    values = {v.name: rng.random((n, 3) if v.dims == ("agent", "axis") else n).astype(v.dtype)
+              for v in DRONE_VARIABLES}
+    codes = np.zeros(n, dtype=np.int8)
+    used = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        rec = Recorder(Path(tmp) / "x.h5", ["a", "b"], DRONE_VARIABLES, store_outcome_matrix=True,
+                       root_attrs={}, flush_rows=rows)
+        for k in range(rows * blocks):
+            if k % (rows * 250) == 0:
+                used[k // rows] = heap()
+            rec.sample(k * 0.01, values)
+            rec.frame(k * 0.01, k * 0.01 + 1e-4, k % n, 18, codes)
+        used[blocks] = heap()
+        rec.finish({})
+    assert rec.n_samples == rec.n_frames == rows * blocks
+    assert used[blocks] - used[250] < 2**20, {b: u / 2**20 for b, u in used.items()}

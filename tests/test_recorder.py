@@ -399,3 +399,20 @@ def test_link_table_stops_at_its_row_bound(tmp_path: Path) -> None:
         assert f["radio"].attrs["link_table"].startswith("truncated before window")
         assert 0 < f["radio/link"].shape[0] <= 40
         assert set(f["radio/link_window"][:].tolist()) == {0}
+
+
+def test_metadata_cache_has_a_fixed_size_per_growing_dataset(tmp_path: Path) -> None:
+    """8 KiB per unlimited dataset, no adaptive resizing; a cache below 1 KiB is refused."""
+    from cosim import h5layout as h5
+
+    rec = make(tmp_path / "x.h5")
+    f = rec._file  # the recorder's own file handle, read-only use
+    growing = h5.growing_datasets(f)
+    # time + 3 variables; frame, tx_start, tx_end, sender, payload, the counts, outcome; link + 5; event + 4
+    assert growing == 4 + 5 + len(h5.COUNTED) + 1 + 6 + 5
+    cfg = f.id.get_mdc_config()
+    assert cfg.max_size == cfg.min_size == f.id.get_mdc_size()[0] == growing * h5.MDC_BYTES_PER_GROWING_DATASET
+    assert (cfg.incr_mode, cfg.flash_incr_mode, cfg.decr_mode) == (0, 0, 0)
+    with pytest.raises(ValueError, match="got 1000"):
+        h5.fix_metadata_cache(f, 1000)
+    rec.abort("failed", "test")
