@@ -84,19 +84,14 @@ def broadcast_case(n: int, fidelity: str, sim_s: float, seed: int) -> Record:
     state.position[:] = np.column_stack([rng.uniform(0, x, n), rng.uniform(0, y, n), rng.uniform(z0, z1, n)])
     state.status[:] = Status.FLYING
     medium = media[fidelity](env, radio, state, np.random.default_rng(seed))
-    counts = np.zeros(len(Outcome), dtype=np.int64)
-    digest = hashlib.blake2b(digest_size=16)
-
-    def on_frame(_frame: Any, outcomes: Any) -> None:
-        np.add(counts, np.bincount(outcomes, minlength=len(Outcome)), out=counts)
-        digest.update(outcomes)
-
-    medium.subscribe(on_frame)
+    tally = OutcomeTally(n, len(Outcome))
+    medium.subscribe(tally.on_frame)
     payload = bytes(PAYLOAD_BYTES)
     for i, phase in enumerate(rng.uniform(0.0, 1.0 / RATE_HZ, n)):
         _periodic(env, float(phase), 1.0 / RATE_HZ, partial(medium.transmit, i, payload))
     setup = time.perf_counter() - build0
-    _, times = timed(lambda: env.run(until=sim_s))
+    _, times = timed(lambda: tally.run(env, sim_s))
+    counts, digest = tally.counts, tally.digest
     frames = medium.n_frames
     return {
         "scenario": "broadcast", "N": n, "fidelity": fidelity, "engine": "cosim", "sim_s": sim_s, **times,
@@ -109,6 +104,43 @@ def broadcast_case(n: int, fidelity: str, sim_s: float, seed: int) -> Record:
         "ramp_up_s": radio.ramp_up_s, "audible_range_m": audible_range_m(radio),
         "peak_rss_mib": peak_rss_mib(),
     }
+
+
+class OutcomeTally:
+    """The broadcast listener: outcome counts and a hash of every outcome vector in report order.
+
+    Vectors are copied into a block and counted and hashed a block at a time
+    (the hash of the concatenation, so the digest is that of hashing each
+    vector in turn): the listener's own cost stays small beside the medium's.
+    """
+
+    BLOCK = 1024
+
+    def __init__(self, n: int, n_codes: int) -> None:
+        import numpy as np
+
+        self._np = np
+        self.counts = np.zeros(n_codes, dtype=np.int64)
+        self.digest = hashlib.blake2b(digest_size=16)
+        self._block = np.empty((self.BLOCK, n), dtype=np.int8)
+        self._k = 0
+
+    def on_frame(self, _frame: Any, outcomes: Any) -> None:
+        self._block[self._k] = outcomes
+        self._k += 1
+        if self._k == self.BLOCK:
+            self._flush()
+
+    def _flush(self) -> None:
+        rows = self._block[:self._k]
+        self.counts += self._np.bincount(rows.ravel(), minlength=len(self.counts))
+        self.digest.update(rows.tobytes())
+        self._k = 0
+
+    def run(self, env: Any, until_s: float) -> None:
+        """``env.run(until_s)``, then count the last partial block (inside the timed span)."""
+        env.run(until=until_s)
+        self._flush()
 
 
 def warm_medium(kind: Callable[..., Any], radio: Any) -> Record:
