@@ -2,7 +2,9 @@
 
 ``python benchmarks/soak.py`` simulates an hour (3600 s) of N = 50 kinematic
 drones on the physical medium (the main experiment's firmware in a grid) and
-samples the process RSS every ``--every-s`` simulated seconds. It writes the
+samples the process RSS, the C heap in use (glibc's ``mallinfo2``) and the
+size of the result file's HDF5 metadata cache every ``--every-s`` simulated
+seconds. It writes the
 curve to ``benchmarks/out/soak.json`` and ``benchmarks/out/soak.png`` and
 prints start, peak and end RSS, wall and CPU time. Nothing about time is
 asserted; the result file goes to a temporary directory and is deleted
@@ -15,6 +17,7 @@ Run it niced on a shared machine: ``nice -n 10 .venv/bin/python benchmarks/soak.
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
 import os
 import resource
@@ -39,6 +42,32 @@ def rss_bytes() -> int:
         return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 
 
+class _Mallinfo2(ctypes.Structure):
+    _fields_ = [(name, ctypes.c_size_t) for name in
+                ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks", "fordblks",
+                 "keepcost")]
+
+
+def _mallinfo2() -> Any:
+    fn = getattr(ctypes.CDLL(None), "mallinfo2", None)  # glibc >= 2.33
+    if fn is not None:
+        fn.restype = _Mallinfo2
+    return fn
+
+
+_MALLINFO2 = _mallinfo2()
+
+
+def heap_bytes() -> int | None:
+    """Bytes malloc has handed out and not had back (``mallinfo2().uordblks``); None without glibc's mallinfo2.
+
+    Unlike the RSS this leaves out the allocator's free but unreturned pages
+    and the mmapped blocks (NumPy's large arrays, Python's object arenas), so
+    it shows C-level leaks (HDF5's caches and free lists) without the noise.
+    """
+    return None if _MALLINFO2 is None else int(_MALLINFO2().uordblks)
+
+
 def recorder_buffer_bytes(recorder: Any) -> int:
     """Bytes of the NumPy blocks a :class:`cosim.recorder.Recorder` buffers before each write.
 
@@ -59,14 +88,21 @@ class Curve:
     sim_s: list[float] = field(default_factory=list)
     wall_s: list[float] = field(default_factory=list)
     rss_mib: list[float] = field(default_factory=list)
+    heap_mib: list[float] = field(default_factory=list)  # NaN without mallinfo2
+    mdc_mib: list[float] = field(default_factory=list)  # the result file's HDF5 metadata cache, bytes on disk
     buffer_mib: float = 0.0
 
-    def probe(self, t0: float, partial: Path | None = None) -> Any:
+    def probe(self, t0: float, recorder: Any, partial: Path | None = None) -> Any:
         """A ``call_every`` action that appends one sample (and rewrites ``partial``, if given)."""
+        mdc = recorder._file.id.get_mdc_size  # the recorder's own file; read-only use
+
         def sample(t: float) -> None:
             self.sim_s.append(t)
             self.wall_s.append(time.perf_counter() - t0)
             self.rss_mib.append(rss_bytes() / MIB)
+            heap = heap_bytes()
+            self.heap_mib.append(float("nan") if heap is None else heap / MIB)
+            self.mdc_mib.append(mdc()[2] / MIB)
             if partial is not None:  # an interrupted soak still leaves its curve so far
                 partial.write_text(json.dumps(asdict(self)))
         return sample
@@ -93,7 +129,7 @@ def soak(n: int, duration_s: float, every_s: float, seed: int = 1, keep: Path | 
 
     def observe(model: Any, recorder: Any) -> None:
         curve.buffer_mib = recorder_buffer_bytes(recorder) / MIB
-        model.call_every(every_s, curve.probe(t0, partial))
+        model.call_every(every_s, curve.probe(t0, recorder, partial))
 
     with tempfile.TemporaryDirectory(prefix="cosim-soak-") as tmp:
         report = run(loaded, keep or Path(tmp), force=True, progress=False, observe=observe)
@@ -101,11 +137,18 @@ def soak(n: int, duration_s: float, every_s: float, seed: int = 1, keep: Path | 
 
 
 def summary(curve: Curve, warmup_s: float) -> dict[str, float]:
-    """Start, peak and end RSS, and the growth from the end of the warm-up to the end, MiB."""
-    rss = np.asarray(curve.rss_mib)
-    after = rss[np.asarray(curve.sim_s) >= warmup_s]
+    """Start, peak and end RSS, and the RSS and heap growth from the end of the warm-up to the end, MiB.
+
+    Growth is the largest value after the warm-up minus the value at its end.
+    """
+    rss, heap = np.asarray(curve.rss_mib), np.asarray(curve.heap_mib)
+    after = np.asarray(curve.sim_s) >= warmup_s
+    i = int(np.argmax(after))
     return {"rss_start_mib": float(rss[0]), "rss_peak_mib": float(rss.max()), "rss_end_mib": float(rss[-1]),
-            "rss_after_warmup_mib": float(after[0]), "growth_after_warmup_mib": float(after.max() - after[0])}
+            "rss_after_warmup_mib": float(rss[i]), "growth_after_warmup_mib": float(rss[after].max() - rss[i]),
+            "heap_after_warmup_mib": float(heap[i]), "heap_end_mib": float(heap[-1]),
+            "heap_growth_after_warmup_mib": float(heap[after].max() - heap[i]),
+            "mdc_end_mib": float(curve.mdc_mib[-1])}
 
 
 def plot(curve: Curve, path: Path, title: str) -> None:
@@ -114,9 +157,12 @@ def plot(curve: Curve, path: Path, title: str) -> None:
 
     fig = Figure(figsize=(8.0, 4.0), layout="constrained")
     ax = fig.subplots()
-    ax.plot(curve.sim_s, curve.rss_mib, lw=1.0)
+    ax.plot(curve.sim_s, curve.rss_mib, lw=1.0, label="RSS")
+    heap = np.asarray(curve.heap_mib)
+    ax.plot(curve.sim_s, heap - heap[0] + curve.rss_mib[0], lw=1.0, label="C heap in use (shifted to the RSS start)")
+    ax.legend(loc="lower right")
     ax.set_xlabel("simulated time [s]")
-    ax.set_ylabel("RSS [MiB]")
+    ax.set_ylabel("memory [MiB]")
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
     fig.savefig(path, dpi=120)
@@ -151,7 +197,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"N={args.n} {args.duration_s:g} sim-s: wall {record['wall_s']:.0f} s, CPU {cpu:.0f} s; RSS start "
           f"{stats['rss_start_mib']:.1f} MiB, peak {stats['rss_peak_mib']:.1f}, end {stats['rss_end_mib']:.1f}, "
           f"growth after {args.warmup_s:g} s warm-up {stats['growth_after_warmup_mib']:.1f} MiB "
-          f"(recorder buffers {curve.buffer_mib:.1f} MiB)")
+          f"(recorder buffers {curve.buffer_mib:.1f} MiB); C heap in use {stats['heap_after_warmup_mib']:.1f} -> "
+          f"{stats['heap_end_mib']:.1f} MiB, HDF5 metadata cache {stats['mdc_end_mib']:.2f} MiB at the end")
     return 0
 
 

@@ -19,16 +19,14 @@ through one recorder and bounds the C heap in use."""
 
 from __future__ import annotations
 
-import ctypes
 import sys
 import tempfile
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
 
-from benchmarks.soak import recorder_buffer_bytes, soak, summary
+from benchmarks.soak import heap_bytes, recorder_buffer_bytes, soak, summary
 
 N, DURATION_S, EVERY_S, WARMUP_S = 20, 120.0, 5.0, 60.0
 SAMPLE_RATE_HZ = 200.0
@@ -64,47 +62,32 @@ def test_buffer_bytes_count_every_block() -> None:
     assert got == 100 * (per_row + per_frame) + totals
 
 
-class _Mallinfo2(ctypes.Structure):
-    _fields_ = [(name, ctypes.c_size_t) for name in
-                ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks", "fordblks",
-                 "keepcost")]
-
-
-def _heap_in_use() -> Any:
-    """A function returning glibc's bytes in use by malloc (``mallinfo2().uordblks``), or None without it."""
-    mallinfo2 = getattr(ctypes.CDLL(None), "mallinfo2", None)
-    if mallinfo2 is None:
-        return None
-    mallinfo2.restype = _Mallinfo2
-    return lambda: int(mallinfo2().uordblks)
-
-
-@pytest.mark.skipif(_heap_in_use() is None, reason="needs glibc's mallinfo2 (Linux, glibc >= 2.33)")
+@pytest.mark.skipif(heap_bytes() is None, reason="needs glibc's mallinfo2 (Linux, glibc >= 2.33)")
 def test_heap_stays_flat_while_the_chunk_indexes_grow() -> None:
     """750 blocks of 4 rows (15000 chunks): from block 250 on the heap in use grows < 1 MiB.
 
     With HDF5's default metadata cache every chunk-index node stays in memory:
-    +3.4 MiB over the measured span (~360 B per chunk); with the recorder's
+    +3.8 MiB over the measured span (~380 B per chunk); with the recorder's
     fixed-size cache +0.05 MiB.
     """
     from cosim.recorder import Recorder
     from cosim.world import DRONE_VARIABLES
 
-    heap, rows, blocks, n = _heap_in_use(), 4, 750, 2
+    rows, blocks, n = 4, 750, 2
     rng = np.random.default_rng(1)
     values = {v.name: rng.random((n, 3) if v.dims == ("agent", "axis") else n).astype(v.dtype)
               for v in DRONE_VARIABLES}
     codes = np.zeros(n, dtype=np.int8)
-    used = {}
+    used: dict[int, int] = {}  # block -> heap bytes in use (never None here: see skipif)
     with tempfile.TemporaryDirectory() as tmp:
         rec = Recorder(Path(tmp) / "x.h5", ["a", "b"], DRONE_VARIABLES, store_outcome_matrix=True,
                        root_attrs={}, flush_rows=rows)
         for k in range(rows * blocks):
             if k % (rows * 250) == 0:
-                used[k // rows] = heap()
+                used[k // rows] = heap_bytes() or 0
             rec.sample(k * 0.01, values)
             rec.frame(k * 0.01, k * 0.01 + 1e-4, k % n, 18, codes)
-        used[blocks] = heap()
+        used[blocks] = heap_bytes() or 0
         rec.finish({})
     assert rec.n_samples == rec.n_frames == rows * blocks
     assert used[blocks] - used[250] < 2**20, {b: u / 2**20 for b, u in used.items()}
