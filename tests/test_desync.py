@@ -48,7 +48,7 @@ class Log:
 def one_domain(n: int, overrides: list[str] = ()) -> World:  # type: ignore[assignment]
     cfg = load_config(CONFIGS / "n5_quincunx.toml", [
         "formation.kind=grid", f"formation.count={n}", "formation.spacing_m=1.0", "radio.loss_probability=0.0",
-        "takeoff.landing_s=0.0", "radio.data_rate=250K", *overrides]).config
+        "takeoff.landing_s=0.0", "radio.data_rate=250K", "firmware.desync_rule=slotted", *overrides]).config
     return World(cfg, 5)
 
 

@@ -90,10 +90,13 @@ def test_smoothers_follow_their_formulas() -> None:
     assert ma.update(idx, xs[0])[0, 0] == 1.0
 
 
-def test_dual_phase_spreads_identical_hidden_phases_into_collision_free_slots() -> None:
+@pytest.mark.parametrize("rule", ["midpoint", "slotted"])
+def test_dual_phase_spreads_identical_hidden_phases_into_collision_free_slots(rule: str) -> None:
     """All five drones start with the same hidden phase: every frame collides at first, then DESYNC
-    (with its random delay) spreads them into even slots and the collisions stop."""
-    cfg = load_config(CONFIGS / "smoke.toml", ["duration_s=10.0", "events=[]", "radio.loss_probability=0.0"]).config
+    (with its random delay), or the slotted rule (re-slotting after rounds in which nobody was heard,
+    then spreading), puts them into even slots and the collisions stop."""
+    cfg = load_config(CONFIGS / "smoke.toml", ["duration_s=10.0", "events=[]", "radio.loss_probability=0.0",
+                                               f"firmware.desync_rule={rule}"]).config
     world = World(cfg, 11)
     world.initial.psi[:] = 1.0
     frames: list[tuple[float, float]] = []
@@ -181,7 +184,7 @@ def _newcomer_drag(world: World, join_s: float, newcomer: int) -> float:
     return float(np.angle(np.exp(1j * (meeting - swarm))) / gap)
 
 
-def _drag(k: float, coupling_from: str, seed: int, rule: str = "slotted") -> float:
+def _drag(k: float, coupling_from: str, seed: int, rule: str = "midpoint") -> float:
     cfg = load_config(CONFIGS / "paper" / "sync_k_0_25.toml",
                       [f"oscillator.coupling_k={k}", f"oscillator.coupling_from={coupling_from}",
                        f"firmware.desync_rule={rule}"]).config
@@ -208,7 +211,7 @@ def test_a_newcomer_that_talks_and_listens_from_switch_on_meets_the_swarm_at_the
     hears it, so the swarm moves much less."""
     talking = [_drag(0.25, "switch_on", seed, "midpoint") for seed in range(1, 7)]
     assert float(np.mean(talking)) == pytest.approx(1 / 6, abs=0.03)
-    listening = [_drag(0.25, "switch_on", seed) for seed in range(1, 7)]
+    listening = [_drag(0.25, "switch_on", seed, "slotted") for seed in range(1, 7)]
     assert float(np.mean(listening)) < float(np.mean(talking)) - 0.05
     assert min(listening) > 0.0  # the swarm still moves towards the newcomer
 

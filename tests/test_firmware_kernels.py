@@ -19,10 +19,10 @@ FAIL_AND_REJOIN = ('events=[{at_s = 3.0, kind = "fail", drone = "cf2", mode = "f
                    '{at_s = 5.0, kind = "join", drone = "cf3", phase_rad = 1.0}]')
 VARIANTS = {
     "ema_velocity_dual": [],
-    "midpoint_rule": ["firmware.desync_rule=midpoint", FAIL_AND_REJOIN],
+    "slotted_rule": ["firmware.desync_rule=slotted", FAIL_AND_REJOIN],
     # near the 94 slots at 250 kbit/s, lossy, drifting: re-slots, conflicts and spreading all happen
-    "slotted_saturated": ["formation.kind=grid", "formation.count=80", "radio.data_rate=250K",
-                          "oscillator.clock_drift_ppm=20.0", FAIL_AND_REJOIN],
+    "slotted_saturated": ["firmware.desync_rule=slotted", "formation.kind=grid", "formation.count=80",
+                          "radio.data_rate=250K", "oscillator.clock_drift_ppm=20.0", FAIL_AND_REJOIN],
     "none_position_step": ["swarming.smoothing=none", "swarming.setpoint=position_step"],
     "ma10_position": ["swarming.smoothing=moving_average", "swarming.smoothing_window=10",
                       "swarming.setpoint=position"],

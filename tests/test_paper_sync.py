@@ -51,10 +51,7 @@ def test_a_newcomer_and_the_swarm_meet_at_their_mean_phase(run: RunFn, seed: int
 
     The paper reports the five pulled all the way to the newcomer; this pins down the model's
     answer (see analysis/README.md for the mechanism that would give the paper's picture)."""
-    # the midpoint desync rule: its newcomer pulses from switch-on (the slotted rule's listens one
-    # period first and is pulled before it is heard: tests/test_firmware.py)
-    ds = open_dataset(run(PAPER / "sync_k_0_25.toml", "record.sample_rate_hz=100.0", "firmware.desync_rule=midpoint",
-                          seed=seed, duration=JOIN_S + 5.0))
+    ds = open_dataset(run(PAPER / "sync_k_0_25.toml", "record.sample_rate_hz=100.0", seed=seed, duration=JOIN_S + 5.0))
     t = ds["time"].values
     rotating = ds["phase"].values - TWO_PI * t[:, None]  # 1 Hz natural frequency
     before, joined, after = np.searchsorted(t, [JOIN_S - 0.01, JOIN_S + 0.001, JOIN_S + 4.9])

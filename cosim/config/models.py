@@ -269,7 +269,9 @@ class FirmwareConfig(Cfg):
     # a drone cannot hand more than ~1500 frames/s to its radio (syslink, crazyflie.md §1)
     tx_rate_hz: Annotated[float, Field(gt=0, le=1500)] = 10.0
     tx_period_spread: Annotated[float, Field(ge=0, lt=1)] = 0.05
-    desync_rule: Lax[DesyncRule] = DesyncRule.SLOTTED
+    # midpoint by default: with slotted, configs/n5_quincunx.toml's seed 1 is still in no pentagon
+    # when the landing starts (the quincunx escape is a chaotic function of the pulse timing)
+    desync_rule: Lax[DesyncRule] = DesyncRule.MIDPOINT
     desync_alpha: Annotated[float, Field(gt=0, le=1)] = 0.5
     # midpoint rule: the post-fire delay U(0, f x slot)
     desync_dither_fraction: Annotated[float, Field(ge=0, le=0.5)] = 0.1

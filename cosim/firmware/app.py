@@ -118,6 +118,7 @@ class SwarmFirmware:
         self._command = np.zeros((n, 3))
         self.n_sent = 0
         self._params, self._variants = _kernel_parameters(cfg, self.slotted is not None)
+        self._command_params = self._command_parameters()
         self._rearm = np.zeros(n, dtype=np.intp)
 
     def _init_desync(self, n: int, entropy: int) -> None:
@@ -210,6 +211,11 @@ class SwarmFirmware:
         """
         sw = self.cfg.swarming
         estimate = self._position()
+        if self.compiled:
+            self._command_params[kernels.C_CLIMB_UNTIL] = self._climb_until
+            kernels.command(t, estimate, self.velocity_xy, self.carrot_xy, self.climb_from, self.climb_z0,
+                            self._command_params, self._command)
+            return self._command
         if sw.setpoint != SetpointMode.VELOCITY:
             self.velocity_xy[:] = limit_speed(sw.position_loop_gain_per_s * (self.carrot_xy - estimate[:, :2]),
                                             sw.max_speed_m_s)
@@ -224,6 +230,16 @@ class SwarmFirmware:
         else:
             cmd[:, 2] = self._kz * (self.cfg.takeoff.altitude_m - estimate[:, 2])
         return cmd
+
+    def _command_parameters(self) -> FloatArray:
+        """The packed parameters of :func:`kernels.command` (the climb's end is refreshed per call)."""
+        cfg, c = self.cfg, np.zeros(kernels.N_COMMAND_PARAMS)
+        sw, takeoff = cfg.swarming, cfg.takeoff
+        c[kernels.C_LOOP_GAIN], c[kernels.C_MAX_SPEED] = sw.position_loop_gain_per_s, sw.max_speed_m_s
+        c[kernels.C_KZ], c[kernels.C_LAND_FROM], c[kernels.C_LAND_RATE] = self._kz, self._land_from, self._land_rate
+        c[kernels.C_TAKEOFF_S], c[kernels.C_ALTITUDE] = takeoff.duration_s, takeoff.altitude_m
+        c[kernels.C_DURATION], c[kernels.C_POSITION_LOOP] = cfg.duration_s, sw.setpoint != SetpointMode.VELOCITY
+        return c
 
     def _landing_target(self, t: float) -> float:
         """Altitude target of the landing ramp at ``t`` (reaches 0 at the end of the run), m."""

@@ -142,3 +142,40 @@ def receive(idx: NDArray[np.intp], t: float, t_sent: float, theta_j: float, x_j:
                     rearm[n_rearm] = i
                     n_rearm += 1
     return n_rearm
+
+
+# command parameters
+C_LOOP_GAIN, C_MAX_SPEED, C_KZ, C_LAND_FROM, C_LAND_RATE, C_CLIMB_UNTIL = 0, 1, 2, 3, 4, 5
+C_TAKEOFF_S, C_ALTITUDE, C_DURATION, C_POSITION_LOOP = 6, 7, 8, 9
+N_COMMAND_PARAMS = 10
+
+
+@jit
+def command(t: float, estimate: np.ndarray, velocity_xy: np.ndarray, carrot_xy: np.ndarray, climb_from: np.ndarray,
+            climb_z0: np.ndarray, c: np.ndarray, cmd: np.ndarray) -> None:
+    """:meth:`SwarmFirmware.command` into ``cmd`` (n, 3): position loop, take-off, hold, landing."""
+    n = estimate.shape[0]
+    if c[C_POSITION_LOOP] != 0.0:
+        for i in range(n):
+            velocity_xy[i, 0], velocity_xy[i, 1] = _limit(c[C_LOOP_GAIN] * (carrot_xy[i, 0] - estimate[i, 0]),
+                                                          c[C_LOOP_GAIN] * (carrot_xy[i, 1] - estimate[i, 1]),
+                                                          c[C_MAX_SPEED])
+    kz = c[C_KZ]
+    if t >= c[C_LAND_FROM]:
+        left = max(c[C_DURATION] - t, 0.0)
+        target = c[C_ALTITUDE] * min(left / (c[C_DURATION] - c[C_LAND_FROM]), 1.0)
+        for i in range(n):
+            cmd[i, 0], cmd[i, 1] = 0.0, 0.0
+            cmd[i, 2] = c[C_LAND_RATE] + kz * (target - estimate[i, 2])
+        return
+    climbing = t < c[C_CLIMB_UNTIL]
+    duration = max(c[C_TAKEOFF_S], 1e-9)
+    for i in range(n):
+        cmd[i, 0], cmd[i, 1] = velocity_xy[i, 0], velocity_xy[i, 1]
+        if climbing:
+            progress = min(max((t - climb_from[i]) / duration, 0.0), 1.0)
+            rise = c[C_ALTITUDE] - climb_z0[i]
+            feed_forward = rise / duration if progress < 1.0 else 0.0
+            cmd[i, 2] = feed_forward + kz * ((climb_z0[i] + rise * progress) - estimate[i, 2])
+        else:
+            cmd[i, 2] = kz * (c[C_ALTITUDE] - estimate[i, 2])
