@@ -32,7 +32,7 @@ from cosim.config.models import Model, SimConfig
 from cosim.config.reference_models import PulseDelivery
 from cosim.firmware.coupling import TWO_PI, mirollo_strogatz_response, wrap_phase
 from cosim.kernel import call_every, run_until
-from cosim.radio.medium import Frame, IdealMedium, OutcomeArray, PhysicalMedium, make_medium
+from cosim.radio.medium import Frame, IdealMedium, MediumBase, OutcomeArray, make_medium
 from cosim.radio.outcomes import Outcome
 from cosim.recorder import Recorder, Variable
 from cosim.rng import stream
@@ -90,7 +90,7 @@ class PulseCoupledModel:
         self.state.status[:] = Status.FLYING
         self.state.status_version += 1
         rng = stream(entropy, "radio.loss")
-        self.medium: IdealMedium | PhysicalMedium = (
+        self.medium: MediumBase = (
             IdealMedium(self.env, cfg.radio, self.state, rng) if p.pulses == PulseDelivery.IDEAL
             else make_medium(self.env, cfg.radio, self.state, rng)
         )
