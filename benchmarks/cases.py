@@ -229,19 +229,22 @@ def _fidelity(cfg: Any) -> str:
     return cfg.radio.medium.value + (" + quadrotor + EKF" if full else "")
 
 
-def world_case(config: str, sets: list[str], label: str | None) -> Record:
-    """World(cfg, seed) built and run without recorder, sampler or HDF5 (same timed span as the pipeline)."""
+def world_case(config: str, sets: list[str], label: str | None, numpy: bool = False) -> Record:
+    """World(cfg, seed) built and run without recorder, sampler or HDF5 (same timed span as the pipeline).
+
+    ``numpy``: every part on its NumPy reference path (``World(compiled=False)``), no kernels loaded.
+    """
     from cosim.config.loader import load_config
     from cosim.world import World
 
     cfg = load_config(config, sets).config
-    warm = warm_kernels(cfg)
+    warm = {"kernel_load_cpu_s": 0.0} if numpy else warm_kernels(cfg)
     envs = _capture_environments()
     entropy = cfg.seed if cfg.seed is not None else 0
 
     def build_and_run() -> tuple[Any, float]:
         build0 = time.perf_counter()
-        world = World(cfg, entropy)
+        world = World(cfg, entropy, compiled=False if numpy else None)
         setup = time.perf_counter() - build0
         world.run(cfg.duration_s)
         return world, setup
@@ -249,7 +252,8 @@ def world_case(config: str, sets: list[str], label: str | None) -> Record:
     (world, setup), times = timed(build_and_run)
     n = len(world.ids)
     return {
-        "scenario": label or f"{cfg.name} world only", "N": n, "fidelity": _fidelity(cfg), "engine": "cosim",
+        "scenario": label or f"{cfg.name} world only" + (" (numpy)" if numpy else ""), "N": n,
+        "fidelity": _fidelity(cfg), "engine": "cosim", "code": world.attrs().get("medium_code"),
         "sim_s": cfg.duration_s, **times, **warm, "setup_wall_s": setup, "culled": bool(getattr(world.medium, "culled", False)),
         "kernel_events": sum(next(env._eid) for env in envs), "events_counted": "scheduled",
         "frames": world.n_frames, "receptions_offered": world.n_frames * (n - 1), "peak_rss_mib": peak_rss_mib(),
@@ -271,6 +275,8 @@ def main() -> None:
         p.add_argument("--config", required=True)
         p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override")
         p.add_argument("--label", help="scenario name of the record")
+        if name == "world":
+            p.add_argument("--numpy", action="store_true", help="the NumPy reference paths (World(compiled=False))")
     a = ap.parse_args()
     if a.case == "import":
         record = import_case()
@@ -279,7 +285,7 @@ def main() -> None:
     elif a.case == "pipeline":
         record = pipeline_case(a.config, a.set, a.label)
     else:
-        record = world_case(a.config, a.set, a.label)
+        record = world_case(a.config, a.set, a.label, a.numpy)
     print(json.dumps(record))
 
 

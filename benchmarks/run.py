@@ -67,6 +67,8 @@ def plan(quick: bool, sim_s: float, seed: int) -> list[Case]:
             cases.append(Case({"scenario": "broadcast", "N": n, "fidelity": fidelity, "engine": "cosim"}, argv, skip))
     cases.append(Case({"scenario": "n5_quincunx pipeline"}, ("pipeline", "--config", CONFIG), repeat=SHORT_REPEATS))
     cases.append(Case({"scenario": "n5_quincunx world only"}, ("world", "--config", CONFIG), repeat=SHORT_REPEATS))
+    cases.append(Case({"scenario": "n5_quincunx world only (numpy)"}, ("world", "--config", CONFIG, "--numpy"),
+                      repeat=SHORT_REPEATS))
     return cases + full_fidelity_cases(quick) + swarm_cases(quick)
 
 
@@ -226,6 +228,11 @@ def summary(records: list[Record]) -> list[str]:
             f"sim-s/wall-s ({world['sim_s_per_cpu_s']:.1f} sim-s/CPU-s); recorder + HDF5 + provenance = "
             f"{1 - world['cpu_s'] / pipe['cpu_s']:.0%} of the pipeline's CPU."
         )
+    numpy_world = find(records, "n5_quincunx world only (numpy)")
+    if world is not None and numpy_world is not None:
+        out.append(f"n5_quincunx World, compiled kernels ({world.get('code', '?')}) vs every NumPy reference path: "
+                   f"{numpy_world['cpu_s'] / world['cpu_s']:.2f}x less CPU ({numpy_world['cpu_s']:.3f} / "
+                   f"{world['cpu_s']:.3f} CPU-s, medians).")
     return out
 
 
