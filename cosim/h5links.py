@@ -10,6 +10,14 @@ frames the agent sent in the window, so that agents nobody heard still appear.
 A (window, sender, receiver) may
 appear in more than one row if its window was flushed early; readers sum them.
 
+Closed windows are written a whole chunk (:data:`CHUNK_ROWS` rows) at a time
+and the remaining rows when the run ends. Appending to a chunk already on disk
+would make HDF5 read, recompress and move it (the chunk cache is off), and the
+space it leaves behind is tracked in memory: in the N = 50 soak that was the
+largest part of the heap's growth once the metadata cache was bounded. So a
+SIGKILLed run's file lacks up to ``CHUNK_ROWS - 1`` rows of its last windows
+(the last written one possibly cut short); a stopped or failed run writes them.
+
 The table is what the who-hears-whom graphs of a range-limited swarm need
 when the outcome matrix is too big to keep (N = 1000 at 10 Hz: 6e8 cells per
 minute, but ~1e4 links per window). Its size is bounded: once ``max_rows``
@@ -31,6 +39,7 @@ from cosim.h5layout import append, var_maker
 from cosim.radio.outcomes import HEARD, N_OUTCOMES, Outcome
 
 MAX_DENSE_AGENTS = 4096
+CHUNK_ROWS = 4096
 _HEARD_LUT = np.zeros(N_OUTCOMES, dtype=bool)
 _HEARD_LUT[[int(o) for o in HEARD]] = True
 _SENDER = int(Outcome.SENDER)
@@ -56,11 +65,12 @@ class LinkLog:
         g.attrs["link_table"] = "complete" if self.enabled else "omitted"
         g.attrs["link_window_s"] = window_s
         self._open: dict[int, _Window] = {}
-        self.written = 0
+        self.written = self.counted = 0  # rows on disk; rows of closed windows (on disk or in the tail)
+        self._tail: list[NDArray[np.int64]] = []  # window, sender, receiver, heard, delivered: rows not yet written
         if self.enabled:
-            scale = g.create_dataset("link", shape=(0,), maxshape=(None,), dtype="i8", chunks=(4096,))
+            scale = g.create_dataset("link", shape=(0,), maxshape=(None,), dtype="i8", chunks=(CHUNK_ROWS,))
             scale.make_scale("link")
-            var = var_maker(g, scale, 4096)
+            var = var_maker(g, scale, CHUNK_ROWS)
             self._dsets = [
                 var("link_window", "i4", None, f"window index: tx_start in [k, k + 1) x {window_s} s"),
                 var("link_sender", "i4", None, "sending agent, as an index into agent", index_of="agent"),
@@ -98,9 +108,9 @@ class LinkLog:
         self.close(before=int(window.min()) - 1)
 
     def close(self, before: float = math.inf) -> None:
-        """Write the windows with index below ``before`` (all by default), in one append."""
-        blocks: list[list[NDArray[np.int64]]] = []
-        rows = self.written
+        """Close the windows with index below ``before`` and write their whole chunks; all rows by default."""
+        blocks: list[list[NDArray[np.int64]]] = [self._tail] if self._tail else []
+        rows = self.counted
         for w in sorted(k for k in self._open if k < before):
             heard, delivered = self._open.pop(w).counts()
             idx = np.flatnonzero(heard)
@@ -112,10 +122,15 @@ class LinkLog:
             sender, receiver = np.divmod(idx, self._n)
             blocks.append([np.full(idx.size, w), sender, receiver, heard[idx], delivered[idx]])
             rows += idx.size
-        if rows > self.written:  # one resize + write per dataset: h5py's cost is per call, not per row
-            n0, columns = self.written, [np.concatenate(c) for c in zip(*blocks)]
-            append([(self._g["link"], np.arange(n0, rows)), *zip(self._dsets, columns)], n0)
-            self.written = rows
+        self.counted = rows
+        self._tail = [np.concatenate(c) for c in zip(*blocks)] if blocks else []
+        n0 = self.written
+        end = rows if before == math.inf else n0 + (rows - n0) // CHUNK_ROWS * CHUNK_ROWS
+        if end > n0:  # one resize + write per dataset: h5py's cost is per call, not per row
+            k = end - n0
+            append([(self._g["link"], np.arange(n0, end)), *zip(self._dsets, (c[:k] for c in self._tail))], n0)
+            self._tail = [c[k:] for c in self._tail] if end < rows else []
+            self.written = end
 
 
 

@@ -365,11 +365,20 @@ def _link_run(path: Path, n_frames: int, *, rows: int, links: object = None) -> 
     return starts, np.array(senders), np.array(logged)
 
 
-def test_link_table_counts_heard_delivered_and_sent_per_window(tmp_path: Path) -> None:
-    """Summed rows per (window, sender, receiver) equal direct counts of the logged codes."""
+@pytest.mark.parametrize("chunk_rows", [4096, 8])
+def test_link_table_counts_heard_delivered_and_sent_per_window(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, chunk_rows: int
+) -> None:
+    """Summed rows per (window, sender, receiver) equal direct counts of the logged codes.
+
+    With 8-row chunks the rows are written during the run, a chunk at a time;
+    with the default 4096 all of them when the run ends.
+    """
+    from cosim import h5links
     from cosim.analysis.connectivity import link_table
     from cosim.radio.outcomes import HEARD
 
+    monkeypatch.setattr(h5links, "CHUNK_ROWS", chunk_rows)
     path = tmp_path / "links.h5"
     starts, senders, codes = _link_run(path, 1000, rows=64)
     with xr.open_dataset(path, group="radio", engine="h5netcdf") as radio:
@@ -387,6 +396,27 @@ def test_link_table_counts_heard_delivered_and_sent_per_window(tmp_path: Path) -
             else:
                 assert h == np.isin(codes[mine, i], HEARD).sum() and d == (codes[mine, i] == Outcome.DELIVERED).sum()
         assert sum(h for j, i, h in zip(s, r, heard) if i == j) == frames.sum()
+
+
+def test_link_rows_are_written_a_whole_chunk_at_a_time(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """During the run the link table on disk is whole 16-row chunks, less than one chunk behind; all at the end."""
+    from cosim import h5links
+
+    monkeypatch.setattr(h5links, "CHUNK_ROWS", 16)
+    rng = np.random.default_rng(5)
+    rec = Recorder(tmp_path / "x.h5", IDS, VARIABLES, store_outcome_matrix=False, root_attrs=ROOT, flush_rows=50)
+    links, dset = rec._frames.links, rec._file["radio/link"]  # the recorder's own objects; read-only use
+    seen = []
+    for k in range(3000):  # 12 windows of 1 s
+        sender, codes = outcomes_for(k, rng)
+        rec.frame(0.004 * k, 0.004 * k + 0.001, sender, 10, codes)
+        seen.append((dset.shape[0], links.counted))
+    rec.finish({})
+    assert all(n % 16 == 0 and 0 <= counted - n < 16 for n, counted in seen)
+    assert seen[-1][0] > 0 and len({n for n, _ in seen}) > 5
+    with h5py.File(tmp_path / "x.h5", "r") as f:
+        assert f["radio/link"].shape[0] == links.counted > seen[-1][0]
+        assert f["radio/link_window"][-1] == 11 and np.all(np.diff(f["radio/link_window"][:]) >= 0)
 
 
 def test_link_table_stops_at_its_row_bound(tmp_path: Path) -> None:
