@@ -26,6 +26,8 @@ AUTO_MIN_AGENTS = 4096
 Measured (radio-only, fixed density, drones creeping, loaded 2-vCPU host): a frame costs
 ~40-55 us either way at N = 1000 and 3000 (the per-frame Python and the dense (n,) outcome
 vector dominate, not the range test), 136 us culled against 158 us dense at N = 10000.
+The compiled medium (World, kinematic, fixed density, loaded host) gave no clear gain either:
+1.89 vs 2.00 CPU-s at N = 1000 (3 s simulated) and 0.93 vs 0.88 at N = 300.
 """
 
 
