@@ -73,12 +73,17 @@ def recorder_buffer_bytes(recorder: Any) -> int:
 
     Samples (one block per variable plus time), frames (start, end, sender,
     payload, outcome codes) and the per-agent totals: all preallocated, so
-    their pages are touched during the first block and never grow after.
+    their pages are touched during the first block and never grow after. Plus
+    the bound of the link table's unwritten rows (less than a chunk of five
+    int64 columns), which fill during the first chunk.
     """
+    from cosim.h5links import CHUNK_ROWS
+
     frames = recorder._frames  # the recorder's own blocks; read-only use
     arrays = [recorder._t_buf, *recorder._bufs.values(),
               frames.start, frames.end, frames.sender, frames.payload, frames.codes, frames.totals]
-    return int(sum(a.nbytes for a in arrays))
+    link_tail = CHUNK_ROWS * 5 * 8 if frames.links.enabled else 0
+    return int(sum(a.nbytes for a in arrays)) + link_tail
 
 
 @dataclass

@@ -7,7 +7,10 @@ The file is netCDF-4 compatible through plain h5py dimension scales, so that
 
 Data are buffered in NumPy blocks of ``flush_rows`` rows and appended block by
 block (resize + slice assignment, then ``File.flush``), so a killed run still
-leaves everything up to the last block on disk. The file is written as
+leaves everything up to the last block on disk (the link table, less than one
+of its chunks behind: :mod:`cosim.h5links`). HDF5's raw-data chunk cache is
+off and its metadata cache has a fixed size (:func:`cosim.h5layout.fix_metadata_cache`),
+so memory stays flat however long the run. The file is written as
 ``<final>.part`` and renamed to the final path only by :meth:`Recorder.finish`,
 after ``status="complete"`` has been written as the last attribute.
 """

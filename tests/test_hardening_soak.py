@@ -46,7 +46,8 @@ def test_rss_after_the_warm_up_stays_within_the_recorder_buffers() -> None:
 
 
 def test_buffer_bytes_count_every_block() -> None:
-    """The bound's basis: samples, frames and totals blocks of a recorder, counted from its arrays."""
+    """The bound's basis: samples, frames and totals blocks of a recorder, counted from its arrays, and the link tail."""
+    from cosim.h5links import CHUNK_ROWS
     from cosim.radio.outcomes import N_OUTCOMES
     from cosim.recorder import Recorder
     from cosim.world import DRONE_VARIABLES
@@ -59,7 +60,8 @@ def test_buffer_bytes_count_every_block() -> None:
     per_row = 8 + 3 * (2 * 3 * 8) + 2 * (2 * 8) + 2 * 1  # time; position, velocity, setpoint; phases; status
     per_frame = 8 + 8 + 4 + 2 + 2 * 1  # start, end, sender, payload, codes
     totals = 2 * N_OUTCOMES * 8  # per agent and outcome, int64
-    assert got == 100 * (per_row + per_frame) + totals
+    link_tail = CHUNK_ROWS * 5 * 8  # less than a chunk of window, sender, receiver, heard, delivered
+    assert got == 100 * (per_row + per_frame) + totals + link_tail
 
 
 @pytest.mark.skipif(heap_bytes() is None, reason="needs glibc's mallinfo2 (Linux, glibc >= 2.33)")
