@@ -264,8 +264,8 @@ def ratio_lines(records: list[Record]) -> list[str]:
                        f"(fast) / {ref['delivery_ratio']:.4f} (reference).")
         numpy_medium = find(records, "broadcast", n, "physical numpy")
         if fast is not None and numpy_medium is not None:
-            out.append(f"N = {n}: medium code {fast.get('medium_code', '?')} vs numpy: "
-                       f"{numpy_medium['cpu_s'] / fast['cpu_s']:.2f}x less CPU ({numpy_medium['cpu_s']:.3f} / "
+            out.append(f"N = {n}: medium code {fast.get('medium_code', '?')} vs numpy: CPU numpy / fast "
+                       f"{numpy_medium['cpu_s'] / fast['cpu_s']:.2f} ({numpy_medium['cpu_s']:.3f} / "
                        f"{fast['cpu_s']:.3f} CPU-s; its kernel load, {fast.get('kernel_load_cpu_s', 0.0):.2f} CPU-s, not timed).")
         for model in ("aloha", "simple"):
             peer = find(records, "broadcast", n, f"ns-3 {model}")
