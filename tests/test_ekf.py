@@ -430,7 +430,8 @@ def test_geometry_error_makes_the_error_systematic_not_the_jitter() -> None:
             h.env.run(h.env.now + 0.01)
             estimates.append(h.est.position()[0].copy())
         e = np.array(estimates)
-        rows.append((np.linalg.norm(e.mean(axis=0) - h.state.position[0]), np.sqrt((np.diff(e, axis=0) ** 2).sum(1).mean())))
+        bias = np.linalg.norm(e.mean(axis=0) - h.state.position[0])
+        rows.append((bias, np.sqrt((np.diff(e, axis=0) ** 2).sum(1).mean())))
     (bias_exact, jitter_exact), (bias_skewed, jitter_skewed) = rows
     assert bias_exact < 2e-3 and 5e-3 < bias_skewed < 0.05
     assert jitter_exact < 1.5e-3 and jitter_skewed < 1.5e-3

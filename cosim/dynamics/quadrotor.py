@@ -227,9 +227,9 @@ class QuadrotorDynamics:
         gyro_coef = np.array([forms[5, 0], forms[6, 1], forms[1, 2]])  # (1, 2), (2, 0), (0, 1) of omega outer omega
         return (self.disturbances.decay, cfg.step_s, np.diag(g.velocity[:3]).copy(), np.diag(g.velocity[3:]).copy(),
                 g.output_low, g.output_high, g.thrust_base, gyro_coef, squares, commands, m.ticks, self._i_low,
-                self._i_high, float(self._tilt_map[1, 0]), float(self._axial_map[2]), self._drag_dv, float(self._gravity_dv[2]), self._collide2,
-                cfg.quadrotor.rotor_radius_m, self._tan_cone, cfg.disturbances.downwash_gain, cfg.step_s / af.mass,
-                self._cos_flip)
+                self._i_high, float(self._tilt_map[1, 0]), float(self._axial_map[2]), self._drag_dv,
+                float(self._gravity_dv[2]), self._collide2, cfg.quadrotor.rotor_radius_m, self._tan_cone,
+                cfg.disturbances.downwash_gain, cfg.step_s / af.mass, self._cos_flip)
 
     def _step_compiled(self, command: FloatArray, estimate: PositionEstimate, plan: Plan) -> None:
         """:meth:`step` by the compiled kernel: same draws, same order, same roles."""

@@ -102,7 +102,8 @@ def _sensor_local(p: np.ndarray, R: np.ndarray, s: np.ndarray, station_position:
 @jit
 def sweep_update(position: np.ndarray, R_true: np.ndarray, x: np.ndarray, P: np.ndarray, R_est: np.ndarray,
                  measured: np.ndarray, normals: np.ndarray, std_rad: float, sensors: np.ndarray,
-                 true_position: np.ndarray, true_rotation: np.ndarray, believed_position: np.ndarray, believed_rotation: np.ndarray,
+                 true_position: np.ndarray, true_rotation: np.ndarray, believed_position: np.ndarray,
+                 believed_rotation: np.ndarray,
                  tan_tilts: np.ndarray, min_q_den: float, gate_m: float, weight: float, now_s: float,
                  window: np.ndarray, opening_s: np.ndarray, gate_accept: np.ndarray, gate_window: np.ndarray,
                  window_min: int, n_windows: int, gate_unit_s: float, innovation_sq: np.ndarray,
