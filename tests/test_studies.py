@@ -45,6 +45,9 @@ TINY: dict[str, dict[str, list[Any]]] = {
     "loss": {"radio.loss_probability": [0.0, 0.5]},
     "capture": {"radio.capture_threshold_db": [60.0, 3.0], "formation.count": [5]},
     "desync_dither": {"formation.count": [5]},
+    "desync_saturation": {"formation.count": [5], "firmware.desync_rule": ["slotted", "midpoint"]},
+    "desync_robustness": {"formation.count": [5], "firmware.desync_rule": ["slotted"]},
+    "desync_range_limited": {"firmware.desync_rule": ["slotted", "midpoint"]},
     "clock_drift": {"oscillator.clock_drift_ppm": [0.0, 100.0], "formation.count": [5]},
     "hidden_terminals": {"formation.box_m": [[50.0, 50.0]]},
     "bursty_loss": {},
@@ -196,7 +199,7 @@ def test_notebook_runs_on_tiny_sweeps_and_writes_its_figures(tiny_results: Path,
         NotebookClient(nb, timeout=180, kernel_name=KERNEL,
                        resources={"metadata": {"path": str(NOTEBOOK.parent)}}).execute()
     written = sorted(p.name for p in figures.glob("*.png"))
-    assert written == [f"interference_studies_{s}.png" for s in ("aloha", "desync", "drift", "loss", "rate")]
+    assert written == [f"interference_studies_{s}.png" for s in ("aloha", "desync", "drift", "loss", "rate", "saturation")]
     text = "".join(out.get("text", "") for cell in nb.cells if cell.cell_type == "code" for out in cell.outputs)
     assert "no table" not in text, text  # every section ran on its table
     z = re.search(r"max \|z\| collided (\S+), delivered (\S+)", text)
