@@ -181,9 +181,9 @@ def fix_metadata_cache(f: h5py.File, nbytes: int) -> None:
     (65 keys of 272 bytes: room for 33 dimensions): with the default cache
     (1-2 MiB of such nodes before it evicts, i.e. 10-16 MiB of memory) every
     node of every growing chunk index stayed in memory, ~250 B per chunk
-    written (issue 7 soak: ~10 MiB over an hour at N = 50). A fixed
+    written (issue 7 soak: +12 MiB of heap over an hour at N = 50). A fixed
     cache evicts the least recently used nodes once full, so the memory it
-    holds stays below ~8 x ``nbytes``.
+    holds stays below ~9 x ``nbytes`` (the ratio of a 1-d dataset's node).
 
     Raises
     ------
