@@ -15,10 +15,10 @@ import json
 import platform
 import subprocess
 from collections.abc import Sequence
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
-PACKAGES = ("cosim", "simpy", "numpy", "scipy", "filterpy", "networkx", "h5py", "pydantic")
+PACKAGES = ("cosim", "simpy", "numpy", "scipy", "filterpy", "networkx", "h5py", "pydantic", "numba")
 GIT_TIMEOUT_S = 2.0
 UNKNOWN = "unknown"
 
@@ -52,7 +52,7 @@ def collect(text: str, source: str, resolved_json: str, seed_entropy: int, argv:
         "git_commit": commit,
         "git_dirty": dirty,
         "argv": json.dumps(list(argv)),
-        "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds").replace("+00:00", "Z"),
+        "created_utc": datetime.now(UTC).isoformat(timespec="seconds").replace("+00:00", "Z"),
     }
 
 
@@ -61,10 +61,24 @@ def package_versions() -> dict[str, str]:
     versions = {"python": platform.python_version(), "platform": platform.platform()}
     for name in PACKAGES:
         try:
-            versions[name] = importlib.metadata.version(name)
+            versions[name] = _version(importlib.metadata.distribution(name))
         except importlib.metadata.PackageNotFoundError:
             versions[name] = UNKNOWN
     return versions
+
+
+def _version(dist: importlib.metadata.Distribution) -> str:
+    """The ``Version:`` header of a distribution's metadata.
+
+    Read from the header lines alone: ``Distribution.version`` parses the whole
+    file, long description included (numpy's costs ~10 ms, a sixth of a short run).
+    """
+    for line in (dist.read_text("METADATA") or dist.read_text("PKG-INFO") or "").splitlines():
+        if line.startswith("Version:"):
+            return line.partition(":")[2].strip()
+        if not line:  # the headers end at the first blank line
+            break
+    return dist.version
 
 
 def git_state(where: Path | None = None) -> tuple[str, str]:

@@ -15,6 +15,7 @@ import pytest
 import xarray as xr
 
 from cosim.config import load_config
+from cosim.provenance import PACKAGES
 from cosim.radio.outcomes import FLAG_MEANINGS, N_OUTCOMES, Outcome
 from cosim.results import check_result, open_dataset, read_attrs, read_provenance
 from cosim.state import STATUS_MEANINGS, Status
@@ -209,7 +210,7 @@ def test_provenance_records_config_overrides_seed_and_packages(tmp_path: Path) -
     assert resolved["name"] == "smoke" and resolved["events"][0]["drone"] == "cf2"
     assert prov["seed_entropy"] == read_attrs(path)["seed_entropy"] == "42"
     packages = json.loads(prov["packages_json"])
-    for name in ("numpy", "simpy", "h5py"):
+    for name in PACKAGES:  # read from the metadata headers alone: the same as the full parse
         assert packages[name] == importlib.metadata.version(name), name
     argv = json.loads(prov["argv"])
     assert isinstance(argv, list) and "--set" in argv and "radio.loss_probability=0.25" in argv
