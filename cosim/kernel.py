@@ -2,20 +2,35 @@
 
 Periodic actions run at exact multiples of their period from t = 0 (times
 come from the step count, so they never drift), and a zero-length run still
-runs what happens at t = 0, so that its file holds the initial state.
+runs what happens at t = 0, so that its file holds the initial state. At a
+shared instant, events run in the order they were scheduled, except actions
+marked ``last`` (the dynamics step from t to t + dt), which run after every
+ordinary event of that instant: whatever else happens at t (a sample, a
+frame, a drone switched on) sees the state of t.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from fractions import Fraction
 from typing import cast
 
 import simpy
-from simpy.events import Event, Timeout
+from simpy.events import NORMAL, Event
+
+LATE = NORMAL + 1
+"""SimPy orders an instant's events by priority, then FIFO: LATE ones come after every NORMAL one."""
+MAX_DENOMINATOR = 10**9
+"""Periods are taken as fractions with denominators up to this (1 ns resolution)."""
 
 
-def call_every(env: simpy.Environment, period_s: float, action: Callable[[float], None]) -> None:
+def call_every(env: simpy.Environment, period_s: float, action: Callable[[float], None], *, last: bool = False) -> None:
     """Run ``action(t)`` at t = 0, T, 2T, ... (times from the step count, so no drift).
+
+    Parameters
+    ----------
+    last : run after the ordinary events of each instant (priority :data:`LATE`), not
+        before those scheduled later.
 
     Raises
     ------
@@ -24,13 +39,27 @@ def call_every(env: simpy.Environment, period_s: float, action: Callable[[float]
     """
     if not period_s > 0:
         raise ValueError(f"period_s must be > 0, got {period_s!r}")
+    priority = LATE if last else NORMAL
+    # t_k is the double nearest k p / q for the period as a fraction p / q: actions whose periods are
+    # commensurate meet at the very same double (3 * 0.05 > 15 * 0.01, but 3 / 20 == 15 / 100).
+    period = Fraction(period_s).limit_denominator(MAX_DENOMINATOR) or Fraction(period_s)
+    p, q = period.numerator, period.denominator
 
-    def tick(event: Event) -> None:  # the event's value is the step count k: t = k T
+    def tick(event: Event) -> None:  # the event's value is the step count k
         k = cast(int, event.value) + 1
         action(env.now)
-        Timeout(env, k * period_s - env.now, k).callbacks.append(tick)
+        _Step(env, k * p / q - env.now, k, priority).callbacks.append(tick)
 
-    Timeout(env, 0.0, 0).callbacks.append(tick)
+    _Step(env, 0.0, 0, priority).callbacks.append(tick)
+
+
+class _Step(Event):
+    """A timeout of ``delay`` s carrying ``value``, at an explicit SimPy priority (Timeout's is NORMAL)."""
+
+    def __init__(self, env: simpy.Environment, delay: float, value: int, priority: int) -> None:
+        super().__init__(env)
+        self._ok, self._value = True, value
+        env.schedule(self, priority, delay)
 
 
 def run_until(env: simpy.Environment, until_s: float) -> None:

@@ -75,7 +75,7 @@ class World:
         self._psi_rng = stream(entropy, "scenario.rejoin_psi")
         self._event_sinks: list[EventSink] = []
         self._schedule_scenario()
-        self.call_every(cfg.dynamics.step_s, self._step_dynamics)
+        call_every(self.env, cfg.dynamics.step_s, self._step_dynamics, last=True)
 
     def _make_estimator(self) -> Estimator:
         if self.cfg.estimator.model == EstimatorKind.TRUTH:
@@ -109,7 +109,11 @@ class World:
         self.dynamics.step(self.command, self.estimator)
 
     def add_sampler(self, rate_hz: float, sink: Callable[[float, dict[str, np.ndarray]], None]) -> None:
-        """Call ``sink(t, sample)`` at ``rate_hz`` from t = 0."""
+        """Call ``sink(t, sample)`` at ``rate_hz`` from t = 0.
+
+        The dynamics step of the same instant runs after it, so a sample holds the truth and the
+        estimate of its own time t, at t = 0 and at any rate.
+        """
         self.call_every(1.0 / rate_hz, lambda t: sink(t, self.sample(t)))
 
     def add_event_sink(self, sink: EventSink) -> None:

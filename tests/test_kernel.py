@@ -11,13 +11,45 @@ from cosim.kernel import call_every, run_until
 
 
 def test_call_every_runs_at_exact_multiples_of_the_period() -> None:
-    """Times come from the step count: t_k == k * T bit for bit, however many steps."""
+    """Times come from the step count: t_k is the double nearest k / 100 bit for bit, however many steps."""
     env = simpy.Environment()
     times: list[float] = []
     call_every(env, 0.01, times.append)
     run_until(env, 10.0)
     assert len(times) == 1000
-    assert times == [k * 0.01 for k in range(1000)]
+    assert times == [k / 100 for k in range(1000)]
+
+
+def test_commensurate_periods_meet_at_the_same_instants() -> None:
+    """Every 0.05 s step is also a 0.01 s step, as the same double (3 * 0.05 != 15 * 0.01 in floats)."""
+    env = simpy.Environment()
+    fast: list[float] = []
+    slow: list[float] = []
+    call_every(env, 0.01, fast.append)
+    call_every(env, 0.05, slow.append)
+    run_until(env, 10.0)
+    assert len(slow) == 200 and set(slow) <= set(fast)
+
+
+def test_last_actions_run_after_the_ordinary_events_of_their_instant() -> None:
+    """A step set up first still runs after the sample and the frame of every shared instant, t = 0 included."""
+    env = simpy.Environment()
+    log: list[tuple[float, str]] = []
+    call_every(env, 0.01, lambda t: log.append((t, "step")), last=True)
+    env.timeout(0.05).callbacks.append(lambda _ev: log.append((env.now, "frame")))
+    call_every(env, 0.05, lambda t: log.append((t, "sample")))
+    run_until(env, 0.2)
+    shared = [name for t, name in log if t in (0.0, 0.05, 0.1, 0.15)]
+    assert shared == ["sample", "step", "frame", "sample", "step", "sample", "step", "sample", "step"]
+    assert [t for t, name in log if name == "step"] == [k / 100 for k in range(20)]
+
+
+def test_a_period_below_the_fraction_resolution_still_advances() -> None:
+    env = simpy.Environment()
+    times: list[float] = []
+    call_every(env, 1e-10, times.append)
+    run_until(env, 1e-9)
+    assert len(times) == 10 and times[1] > 0.0
 
 
 def _reference_call_every(env: simpy.Environment, period_s: float, action: Callable[[float], None]) -> None:
