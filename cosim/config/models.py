@@ -8,7 +8,6 @@ unknown keys. Units are SI and carried in the key names (``_s``, ``_m``,
 
 from __future__ import annotations
 
-from enum import StrEnum
 from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
@@ -17,141 +16,13 @@ from cosim.config.base import AgentId, Cfg, Lax, NonNegFloat, PositiveFloat, Pro
 from cosim.config.estimation import LighthouseConfig
 from cosim.config.flight import ControllerConfig, DisturbanceConfig, QuadrotorConfig
 from cosim.config.reference_models import PulseCoupledConfig, SwarmalatorConfig
+from cosim.config.variants import (
+    ChannelAssignment, CouplingStart, Culling, DataRate, DesyncRule, DynamicsKind, EstimatorKind, EventKind,
+    FailMode, FormationKind, MediumKind, Model, SetpointMode, Smoothing, TxSchedule,
+)
 from cosim.firmware.payload import MAX_PULSE_BYTES, PULSE_BYTES
 
 SCHEMA_VERSION = 1
-
-
-class Model(StrEnum):
-    """Which swarm model runs."""
-
-    DRONE = "drone"
-    SWARMALATOR = "swarmalator"
-    PULSE_COUPLED = "pulse_coupled"
-
-
-class TxSchedule(StrEnum):
-    """What decides when a drone transmits its pulse."""
-
-    PRIMARY_PHASE = "primary_phase"
-    PERIODIC_RANDOM = "periodic_random"
-    DUAL_PHASE = "dual_phase"
-
-
-class DesyncRule(StrEnum):
-    """How ``dual_phase`` desynchronises the hidden phase (see :mod:`cosim.firmware.slotted`).
-
-    ``midpoint``: DESYNC (Degesys et al. 2007) with a random post-fire delay.
-    ``slotted``: a self-organised slot grid with implicit acknowledgements and
-    re-slotting; collision-free up to the TDMA limit in one collision domain.
-    """
-
-    MIDPOINT = "midpoint"
-    SLOTTED = "slotted"
-
-
-class Smoothing(StrEnum):
-    """Filter applied to the per-pulse swarming displacement."""
-
-    NONE = "none"
-    MOVING_AVERAGE = "moving_average"
-    EXPONENTIAL = "exponential"
-
-
-class MediumKind(StrEnum):
-    """Radio medium fidelity."""
-
-    IDEAL = "ideal"
-    PHYSICAL = "physical"
-
-
-class DataRate(StrEnum):
-    """nRF51 Enhanced ShockBurst data rates, spelled as in cflib URIs."""
-
-    R250K = "250K"
-    R1M = "1M"
-    R2M = "2M"
-
-    @property
-    def bits_per_s(self) -> float:
-        """On-air bit rate in bit/s."""
-        return {"250K": 250e3, "1M": 1e6, "2M": 2e6}[self.value]
-
-    @property
-    def sensitivity_dbm(self) -> float:
-        """nRF51822 receiver sensitivity at this rate (product specification v3.x)."""
-        return {"250K": -96.0, "1M": -90.0, "2M": -85.0}[self.value]
-
-
-class ChannelAssignment(StrEnum):
-    """How drones are spread over ``radio.n_channels`` radio channels."""
-
-    ROUND_ROBIN = "round_robin"
-    RANDOM = "random"
-
-
-class Culling(StrEnum):
-    """Spatial culling of receivers out of range (a k-d tree rebuilt as drones move)."""
-
-    AUTO = "auto"
-    ON = "on"
-    OFF = "off"
-
-
-class SetpointMode(StrEnum):
-    """How the smoothed swarming displacement drives the drone."""
-
-    POSITION = "position"
-    POSITION_STEP = "position_step"
-    VELOCITY = "velocity"
-
-
-class DynamicsKind(StrEnum):
-    """Flight dynamics model."""
-
-    KINEMATIC = "kinematic"
-    QUADROTOR = "quadrotor"
-
-
-class EstimatorKind(StrEnum):
-    """State estimator that feeds the firmware."""
-
-    TRUTH = "truth"
-    LIGHTHOUSE_EKF = "lighthouse_ekf"
-
-
-class FormationKind(StrEnum):
-    """Initial placement of the drones."""
-
-    QUINCUNX = "quincunx"
-    LINE = "line"
-    GRID = "grid"
-    CIRCLE = "circle"
-    RANDOM = "random"
-    EXPLICIT = "explicit"
-
-
-class CouplingStart(StrEnum):
-    """When a drone starts to apply the phase rule to the pulses it hears."""
-
-    SWITCH_ON = "switch_on"  # from the moment it is switched on, during its take-off too
-    SWARMING = "swarming"  # once airborne and swarming: it beacons, deaf to the others, while taking off
-
-
-class EventKind(StrEnum):
-    """Timed scenario events."""
-
-    FAIL = "fail"
-    LEAVE = "leave"
-    JOIN = "join"
-    SET_FREQUENCY = "set_frequency"
-
-
-class FailMode(StrEnum):
-    """What a failed drone does physically."""
-
-    FALL = "fall"
-    LAND = "land"
 
 
 class FormationConfig(Cfg):
