@@ -376,11 +376,13 @@ def test_trajectory_flight_uploads_the_pieces_and_starts_together(results: dict[
     from cflib.crazyflie.mem.trajectory_memory import Poly4D
 
     plan = read_plan(results["c3"])
-    fit = fit_plan(plan, tolerance_m=1e-3)
+    # 0.1 mm so that the 5 s plan needs several pieces (at 1 mm one piece fits it since samples on the
+    # dynamics grid are all of their own instant; with the old 10 ms label jitter it took five)
+    fit = fit_plan(plan, tolerance_m=1e-4)
     assert fit.n_pieces > 1
     # an older firmware (v1 go_to and start_trajectory), and a slow one (every reply 3 ms late)
     with fakes_for(plan, {2: {"protocol_version": 7}, 1: {"reply_delay_s": 0.003}}) as fakes:
-        rc = replay(str(results["c3"]), *uris_of(fakes), "--mode", "trajectory", "--fit-tolerance-m", "1e-3",
+        rc = replay(str(results["c3"]), *uris_of(fakes), "--mode", "trajectory", "--fit-tolerance-m", "1e-4",
                     "--push-schedule", *FAST)
     assert rc == 0
     starts = []
