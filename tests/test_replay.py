@@ -363,7 +363,10 @@ def test_stream_flight_of_five_drones_matches_the_schedule(results: dict[str, Pa
     assert ds.sizes["agent"] == 5 and ds.attrs["model"] == "flight" and ds.attrs["replay_mode"] == "stream"
     flying = ds["status"].values == Status.FLYING
     assert flying.any() and not flying[-1].any()  # landed by the end of the log
-    window = (ds["time"].values > plan.sim_start_s + 1.0) & (ds["time"].values < plan.sim_start_s + plan.duration_s)
+    # while setpoints stream: the log's rows in the last two setpoint periods can come after the hand-back to
+    # the high-level commander (measured: rows before it lag <= 0.031 m, the very last one up to 0.115 m)
+    streaming_until = plan.sim_start_s + plan.duration_s - 2 / 20.0
+    window = (ds["time"].values > plan.sim_start_s + 1.0) & (ds["time"].values < streaming_until)
     lag = np.linalg.norm(ds["position"].values[window] - plan.sample(ds["time"].values[window] - plan.sim_start_s),
                          axis=2)
     assert np.nanmax(lag) < 0.1  # the fakes followed the setpoints
