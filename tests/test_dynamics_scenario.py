@@ -126,20 +126,6 @@ def test_streams_are_independent_of_other_components() -> None:
     assert not np.array_equal(a, stream(9, "radio.lossy").random(3))
 
 
-def test_uniform_blocks_equal_one_generator_call_per_draw() -> None:
-    """x * next(i) is rngs[i].uniform(0, x) bit for bit, across block boundaries and interleaved indices."""
-    from cosim.rng import UniformBlocks
-
-    blocks = UniformBlocks([stream(3, "firmware.dither", i) for i in range(2)], block_size=7)
-    plain = [stream(3, "firmware.dither", i) for i in range(2)]
-    scales = np.random.default_rng(0).uniform(1e-6, 1.0, 40)
-    for k, x in enumerate(scales):
-        i = k % 3 % 2  # uneven use of the two streams
-        assert float(x) * blocks.next(i) == plain[i].uniform(0.0, float(x))
-    with pytest.raises(ValueError, match="got 0"):
-        UniformBlocks(plain, block_size=0)
-
-
 def test_a_nan_in_the_state_stops_the_run_naming_drone_quantity_and_time() -> None:
     """A non-finite position is reported at the next sample, not written."""
     from cosim.world import NumericalError, World

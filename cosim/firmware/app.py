@@ -53,7 +53,7 @@ from cosim.jit import code_name, use_compiled
 from cosim.radio.airtime import esb_airtime_s
 from cosim.radio.medium import Frame
 from cosim.radio.outcomes import Outcome
-from cosim.rng import UniformBlocks, stream
+from cosim.rng import stream
 from cosim.state import FloatArray, Status, SwarmState
 
 # IntEnum members are slow to look up and to compare with arrays: use plain constants on hot paths.
@@ -95,7 +95,7 @@ class SwarmFirmware:
         self._schedule = cfg.firmware.tx_schedule
         self._k = cfg.oscillator.coupling_k
         self._couple_when_swarming = cfg.oscillator.coupling_from == CouplingStart.SWARMING
-        self._dither = UniformBlocks([stream(entropy, "firmware.dither", i) for i in range(n)])
+        self._dither = [stream(entropy, "firmware.dither", i) for i in range(n)]
         self.omega = np.full(n, TWO_PI * cfg.oscillator.natural_frequency_hz)
         self.theta0, self.theta_t = np.zeros(n), np.zeros(n)
         self.tx_period = np.full(n, 1.0 / cfg.firmware.tx_rate_hz)
@@ -339,7 +339,7 @@ class SwarmFirmware:
         if self._schedule == TxSchedule.DUAL_PHASE:
             self.prev_heard[agent] = self.last_heard[agent]
             self.awaiting_next[agent] = True
-            delay = self.cfg.firmware.desync_dither_fraction * self.slot_s[agent] * self._dither.next(agent)
+            delay = self._dither[agent].uniform(0.0, self.cfg.firmware.desync_dither_fraction * self.slot_s[agent])
             self.psi0[agent] = -TWO_PI * delay / self.tx_period[agent]
 
     def _send(self, agent: int, t: float) -> None:
