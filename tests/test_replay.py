@@ -494,3 +494,22 @@ def test_refusals_before_take_off(results: dict[str, Path], capsys: pytest.Captu
     assert message in capsys.readouterr().err
     assert all(not f.packets(8, 0) or all(p.data[0] == 6 for p in f.packets(8, 0)) for f in fakes)  # no take-off
     assert all(f.packets(3) for f in fakes if f.packets(15))  # every link that opened was closed
+
+
+def test_a_link_aborted_before_its_ping_thread_started_is_still_closed() -> None:
+    """cflib's link statistics raise on stop() before their thread ran; close_link must still be called."""
+    pytest.importorskip("cflib")
+    from types import SimpleNamespace
+
+    from cosim.hw.links import Link
+
+    closed: list[bool] = []
+
+    def not_started() -> None:
+        raise RuntimeError("cannot join thread before it is started")
+
+    link = Link(0, "cf1", "udp://127.0.0.1:1", 10)
+    link.cf = SimpleNamespace(link_statistics=SimpleNamespace(stop=not_started),
+                              close_link=lambda: closed.append(True))
+    link.close()
+    assert closed == [True]

@@ -93,12 +93,17 @@ class Link:
             self.error = self.error or f"send failed: {exc}"
 
     def close(self) -> None:
-        try:
-            # cflib closes the socket before it stops its 0.1 s ping thread, whose next send then
-            # fails and makes the thread join itself; stopping the pings first avoids that race
-            stats = getattr(self.cf, "link_statistics", None)
-            if stats is not None:
+        # cflib closes the socket before it stops its 0.1 s ping thread, whose next send then
+        # fails and makes the thread join itself; stopping the pings first avoids that race.
+        # A link aborted right after it opened has not started that thread (stop() raises then),
+        # and must still be closed.
+        stats = getattr(self.cf, "link_statistics", None)
+        if stats is not None:
+            try:
                 stats.stop()
+            except RuntimeError:
+                pass
+        try:
             self.cf.close_link()
         except Exception as exc:  # best effort: the other links must close too
             logger.warning("%s: close_link failed: %s", self.name, exc)
