@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import simpy
 
+from cosim import world_record
 from cosim.config.models import DynamicsKind, EstimatorKind, EventConfig, EventKind, SimConfig, TxSchedule
 from cosim.dynamics import Dynamics
 from cosim.estimation import Estimator
@@ -22,30 +23,16 @@ from cosim.estimation.truth import TruthEstimator
 from cosim.firmware.app import SwarmFirmware
 from cosim.firmware.coupling import TWO_PI
 from cosim.kernel import call_every, run_until
-from cosim.radio.medium import Frame, make_medium
+from cosim.radio.medium import make_medium
 from cosim.recorder import Recorder, Variable
 from cosim.rng import stream
 from cosim.scenario import InitialConditions, JoinSpec, initial_conditions
-from cosim.state import STATUS_MEANINGS, Status, SwarmState
+from cosim.state import Status, SwarmState
+from cosim.world_record import DRONE_VARIABLES, NumericalError
+
+__all__ = ["DRONE_VARIABLES", "NumericalError", "World"]
 
 EventSink = Callable[[float, int, str, str], None]
-
-DRONE_VARIABLES = (
-    Variable("position", ("agent", "axis"), "f8", "m", "true position, world frame"),
-    Variable("velocity", ("agent", "axis"), "f8", "m s-1", "true velocity, world frame"),
-    Variable("setpoint", ("agent", "axis"), "f8", "m s-1", "velocity command from the firmware"),
-    Variable("phase", ("agent",), "f8", "rad", "primary phase theta"),
-    Variable("hidden_phase", ("agent",), "f8", "rad", "phase that times transmissions"),
-    Variable(
-        "status", ("agent",), "i1", None, "agent status",
-        {"flag_values": [int(s) for s in Status], "flag_meanings": STATUS_MEANINGS},
-    ),
-)
-
-
-class NumericalError(ArithmeticError):
-    """The simulated state became NaN or infinite: the run stops rather than write garbage."""
-
 
 class World:
     """Builds and runs one simulation of ``cfg`` from root seed ``entropy``.
@@ -121,30 +108,14 @@ class World:
         self._event_sinks.append(sink)
 
     def sample(self, t: float) -> dict[str, np.ndarray]:
-        """The recorded state at ``t``: one array (copy) per variable of :meth:`variables`."""
-        s = self.state
-        values = {
-            "position": s.position.copy(), "velocity": s.velocity.copy(), "setpoint": self.command.copy(),
-            "phase": self.firmware.theta(t), "hidden_phase": self.firmware.psi(t), "status": s.status.copy(),
-        }
-        for part in self._recorded_parts():
-            values.update(part.record())
-        self._check_finite(t, values)
-        return values
-
-    def _check_finite(self, t: float, values: dict[str, np.ndarray]) -> None:
-        """Stop the run, instead of recording garbage, if any sampled value is NaN or infinite."""
-        for name, array in values.items():
-            if array.dtype.kind == "f" and not np.isfinite(array).all():
-                agent = int(np.flatnonzero(~np.isfinite(array).reshape(len(self.ids), -1).all(axis=1))[0])
-                raise NumericalError(f"t = {t:.6g} s: {name} of agent {self.ids[agent]} is not finite "
-                                     f"({array[agent].tolist()})")
+        """The recorded state at ``t`` (see :func:`cosim.world_record.sample`)."""
+        return world_record.sample(self, t)
 
     # -- the RunModel seam (cosim.model) ------------------------------------------------
 
     def variables(self) -> list[Variable]:
         """Root variables of the drone model, plus those the dynamics and estimator add."""
-        extra = [v for part in self._recorded_parts() for v in part.recorded_variables()]
+        extra = [v for part in self.recorded_parts() for v in part.recorded_variables()]
         return [*DRONE_VARIABLES, *extra]
 
     def attrs(self) -> dict[str, Any]:
@@ -172,13 +143,8 @@ class World:
         return len(self.ids) * rate * cfg.duration_s
 
     def attach_recorder(self, recorder: Recorder) -> None:
-        """Record samples at ``record.sample_rate_hz``, every frame and every scenario event."""
-        def on_frame(frame: Frame, outcomes: np.ndarray) -> None:
-            recorder.frame(frame.t_start, frame.t_end, frame.sender, len(frame.payload), outcomes)
-
-        self.medium.subscribe(on_frame)
-        self.add_sampler(self.cfg.record.sample_rate_hz, recorder.sample)
-        self.add_event_sink(recorder.event)
+        """Record samples, frames and scenario events (see :func:`cosim.world_record.attach_recorder`)."""
+        world_record.attach_recorder(self, recorder)
 
     @property
     def n_frames(self) -> int:
@@ -190,7 +156,7 @@ class World:
         """Current simulated time, s."""
         return float(self.env.now)
 
-    def _recorded_parts(self) -> list[Any]:
+    def recorded_parts(self) -> list[Any]:
         """Components that record variables of their own (``recorded_variables`` / ``record``)."""
         return [p for p in (self.dynamics, self.estimator) if hasattr(p, "recorded_variables")]
 

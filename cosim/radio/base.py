@@ -53,11 +53,44 @@ FrameListener = Callable[[Frame, OutcomeArray], None]
 """Called once per frame at its end: ``(frame, outcomes)``, outcomes shape (n_agents,), int8 Outcome codes."""
 
 
+@dataclass(slots=True)
+class FrameBlock:
+    """``k`` ended frames, in end order, as arrays: what block listeners receive.
+
+    The arrays may be reused buffers: they are valid only during the
+    listener call (copy what you keep).
+
+    Attributes
+    ----------
+    index, sender, payload_bytes : shape (k,), int64 (see :class:`Frame`).
+    t_request, t_start, t_end : shape (k,), s.
+    outcomes : shape (k, n_agents), int8 Outcome codes.
+    """
+
+    index: NDArray[np.int64]
+    sender: NDArray[np.int64]
+    t_request: FloatArray
+    t_start: FloatArray
+    t_end: FloatArray
+    payload_bytes: NDArray[np.int64]
+    outcomes: OutcomeArray
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+
+BlockListener = Callable[[FrameBlock], None]
+"""Called with blocks of ended frames, in end order, every frame exactly once; a block may hold one frame."""
+
+
 class Medium(Protocol):
     """What the rest of the simulator needs from a radio medium."""
 
     def subscribe(self, listener: FrameListener) -> None:
         """Add a listener; listeners are called in subscription order."""
+
+    def subscribe_block(self, listener: BlockListener) -> None:
+        """Add a block listener (after the frame listeners, in subscription order)."""
 
     def transmit(self, sender: int, payload: bytes) -> Frame:
         """Send ``payload`` from ``sender`` now."""
@@ -151,6 +184,8 @@ class MediumBase:
         self._env = env
         self._state = state
         self._listeners: list[FrameListener] = []
+        self._block_listeners: list[BlockListener] = []
+        self._one = _one_frame_block()
         self._n_frames = 0
 
     @property
@@ -162,14 +197,36 @@ class MediumBase:
         """Add a listener; listeners are called in subscription order at every frame end."""
         self._listeners.append(listener)
 
+    def subscribe_block(self, listener: BlockListener) -> None:
+        """Add a block listener; called after the frame listeners, in subscription order.
+
+        Here every block holds one frame; a swarm-level fast path may hand over many at once.
+        """
+        self._block_listeners.append(listener)
+
     def attrs(self) -> dict[str, Any]:
         """Which code ran the medium, for the result's root attributes."""
         return {"medium_code": code_name(self.compiled)}
 
     def _report(self, frame: Frame, out: OutcomeArray) -> None:
-        """Hand one frame's outcomes to every listener, in subscription order."""
+        """Hand one frame's outcomes to every listener, in subscription order, then to the block listeners."""
         for listener in self._listeners:
             listener(frame, out)
+        if self._block_listeners:
+            one = self._one
+            one.index[0], one.sender[0], one.payload_bytes[0] = frame.index, frame.sender, len(frame.payload)
+            one.t_request[0], one.t_start[0], one.t_end[0] = frame.t_request, frame.t_start, frame.t_end
+            one.outcomes = out[None, :]
+            for block_listener in self._block_listeners:
+                block_listener(one)
+
+
+def _one_frame_block() -> FrameBlock:
+    """A reusable one-frame block (its outcomes are set per frame)."""
+    ints, floats = (np.zeros(1, dtype=np.int64) for _ in range(3)), (np.zeros(1) for _ in range(3))
+    index, sender, payload_bytes = ints
+    t_request, t_start, t_end = floats
+    return FrameBlock(index, sender, t_request, t_start, t_end, payload_bytes, np.zeros((1, 0), dtype=np.int8))
 
 
 class PhysicalBase(MediumBase):

@@ -302,5 +302,4 @@ class PerReceiverMedium(MediumBase):
         """All receivers done: report the frame."""
         if pending.u is None and self._radio.loss_probability > 0:  # lone agent: keep the draw order
             pending.u = self._rng.random(size=self._n)
-        for listener in self._listeners:
-            listener(pending.frame, pending.outcomes)
+        self._report(pending.frame, pending.outcomes)
