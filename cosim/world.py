@@ -20,9 +20,12 @@ from cosim.dynamics import Dynamics
 from cosim.estimation import Estimator
 from cosim.dynamics.kinematic import KinematicDynamics
 from cosim.estimation.truth import TruthEstimator
+from cosim.firmware import radio_loop
 from cosim.firmware.app import SwarmFirmware
+from cosim.firmware.radio_loop import RadioLoop
 from cosim.firmware.coupling import TWO_PI
 from cosim.kernel import call_every, run_until
+from cosim.radio.compiled import CompiledMedium
 from cosim.radio.medium import make_medium
 from cosim.recorder import Recorder, Variable
 from cosim.rng import stream
@@ -41,10 +44,21 @@ class World:
     (False) of the firmware, the radio medium, the dynamics and the Lighthouse EKF;
     ``None``: the kernels when numba is installed. Both give the same numbers
     to rounding (tested).
+
+    ``swarm_loop``: run the swarm's transmit timers and frame ends in the
+    compiled swarm radio loop (:mod:`cosim.firmware.radio_loop`; the same
+    numbers as the per-event path, bit for bit) or on the per-event path
+    (False). ``None``: the loop where it can run, decided at the first
+    :meth:`run` (a frame listener subscribed by then keeps the per-event
+    path); True: ValueError at the first run if it cannot.
     """
 
-    def __init__(self, cfg: SimConfig, entropy: int, compiled: bool | None = None) -> None:
+    def __init__(self, cfg: SimConfig, entropy: int, compiled: bool | None = None,
+                 swarm_loop: bool | None = None) -> None:
         self.cfg, self.entropy, self.compiled = cfg, entropy, compiled
+        self._swarm_loop = swarm_loop
+        self.radio_loop: RadioLoop | None = None
+        self._loop_decided = False
         self.ids = cfg.agent_ids()
         self.env = simpy.Environment()
         self.state = SwarmState.empty(len(self.ids))
@@ -133,7 +147,32 @@ class World:
         for part in (self.firmware, self.dynamics, self.estimator, self.medium):
             if hasattr(part, "attrs"):  # which code ran; flight model and filter parameters; radio channels
                 attrs.update(part.attrs())
+        attrs["radio_loop"] = self.radio_loop_name
         return attrs
+
+    @property
+    def radio_loop_name(self) -> str:
+        """``radio_loop`` attribute: the path that runs (or, before the first run, would run with the listeners now)."""
+        if self._loop_decided:
+            return radio_loop.SWARM if self.radio_loop is not None else radio_loop.PER_EVENT
+        return radio_loop.SWARM if self._loop_blocker() is None else radio_loop.PER_EVENT
+
+    def _loop_blocker(self) -> str | None:
+        """Why the swarm loop will not run (None: it will)."""
+        if self._swarm_loop is False:
+            return "switched off (swarm_loop=False)"
+        return radio_loop.why_not(self.medium, self.firmware)
+
+    def _decide_loop(self) -> None:
+        self._loop_decided = True
+        blocker = self._loop_blocker()
+        if blocker is not None:
+            if self._swarm_loop:
+                raise ValueError(f"the swarm radio loop cannot run: {blocker}")
+            return
+        assert isinstance(self.medium, CompiledMedium)
+        self.radio_loop = RadioLoop(self.env, self.medium, self.firmware, self.state)
+        self.firmware.use_loop(self.radio_loop)
 
     def expected_frames(self) -> float:
         """Frames at the nominal rates (the primary phase's for primary_phase)."""
@@ -211,4 +250,6 @@ class World:
 
     def run(self, until_s: float) -> None:
         """Advance the kernel to ``until_s`` (see :func:`cosim.kernel.run_until`)."""
+        if not self._loop_decided:
+            self._decide_loop()
         run_until(self.env, until_s)

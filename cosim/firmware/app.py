@@ -36,6 +36,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from functools import partial
+from typing import TYPE_CHECKING
 
 import numpy as np
 import simpy
@@ -55,6 +56,9 @@ from cosim.radio.medium import Frame
 from cosim.radio.outcomes import Outcome
 from cosim.rng import stream
 from cosim.state import FloatArray, Status, SwarmState
+
+if TYPE_CHECKING:
+    from cosim.firmware.radio_loop import RadioLoop
 
 # IntEnum members are slow to look up and to compare with arrays: use plain constants on hot paths.
 _DELIVERED = np.int8(Outcome.DELIVERED)
@@ -120,6 +124,7 @@ class SwarmFirmware:
         self._params, self._variants = _kernel_parameters(cfg, self.slotted is not None)
         self._command_params = self._command_parameters()
         self._rearm = np.zeros(n, dtype=np.intp)
+        self._loop: RadioLoop | None = None
 
     def _init_desync(self, n: int, entropy: int) -> None:
         fw = self.cfg.firmware
@@ -140,6 +145,41 @@ class SwarmFirmware:
         self.prev_heard = np.full(n, -np.inf)
         self.awaiting_next = np.zeros(n, dtype=bool)
         self.slot_s = self.tx_period.copy()
+
+    # -- what the swarm radio loop (cosim.firmware.radio_loop) runs on ---------------
+
+    def use_loop(self, loop: RadioLoop) -> None:
+        """Arm the transmit timers in ``loop`` from now on, rather than as SimPy timeouts."""
+        self._loop = loop
+
+    @property
+    def armed(self) -> bool:
+        """Whether any transmit timer was ever armed."""
+        return bool(self._token.any())
+
+    @property
+    def token(self) -> NDArray[np.int64]:
+        """Per-drone timer tokens, shape (n,): a timer is live while it carries its drone's token."""
+        return self._token
+
+    @property
+    def kernel_parameters(self) -> tuple[FloatArray, NDArray[np.int64]]:
+        """The packed parameters and variants of :mod:`cosim.firmware.kernels`."""
+        return self._params, self._variants
+
+    @property
+    def rearm_buffer(self) -> NDArray[np.intp]:
+        """Scratch (n,) into which :func:`kernels.receive` writes the drones to rearm."""
+        return self._rearm
+
+    @property
+    def dither_streams(self) -> list[np.random.Generator]:
+        """The per-drone generators of the midpoint rule's post-fire delays."""
+        return self._dither
+
+    def position_estimate(self) -> FloatArray:
+        """The drones' own position estimates, shape (n, 3), m."""
+        return self._position()
 
     def attrs(self) -> dict[str, str]:
         """Which code handled the pulses (compiled kernels or the NumPy reference), and the desync rule."""
@@ -269,6 +309,9 @@ class SwarmFirmware:
         else:
             rate = TWO_PI / self.tx_period[agent]
             delay = (TWO_PI - self.psi0[agent]) / rate - (self.env.now - self.psi_t[agent])
+        if self._loop is not None:
+            self._loop.push_timer(agent, int(self._token[agent]), self.env.now + max(delay, 0.0))
+            return
         timer = self.env.timeout(max(delay, 0.0))
         timer.callbacks.append(partial(self._on_timer, agent, int(self._token[agent])))
 

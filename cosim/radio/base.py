@@ -173,6 +173,17 @@ class LossDraws:
         row: FloatArray = self._block[k]
         return row
 
+    def rest(self) -> FloatArray:
+        """The rows :meth:`next` would return next, shape (k, n_agents), all at once (a new block if none is left).
+
+        They count as taken: a caller that uses them in order sees what ``k`` calls of :meth:`next` would give.
+        """
+        if self._k == len(self._block):
+            self._block, self._k = self._rng.random((self._rows, self._n)), 0
+        rows: FloatArray = self._block[self._k:]
+        self._k = len(self._block)
+        return rows
+
 
 class MediumBase:
     """What every medium shares: the kernel, the swarm state, the listeners and the frame count."""
@@ -197,6 +208,11 @@ class MediumBase:
         """Add a listener; listeners are called in subscription order at every frame end."""
         self._listeners.append(listener)
 
+    @property
+    def frame_listeners(self) -> tuple[FrameListener, ...]:
+        """The frame listeners, in subscription order."""
+        return tuple(self._listeners)
+
     def subscribe_block(self, listener: BlockListener) -> None:
         """Add a block listener; called after the frame listeners, in subscription order.
 
@@ -207,6 +223,15 @@ class MediumBase:
     def attrs(self) -> dict[str, Any]:
         """Which code ran the medium, for the result's root attributes."""
         return {"medium_code": code_name(self.compiled)}
+
+    def report_block(self, block: FrameBlock) -> None:
+        """Hand ``block`` (frames ended in end order, not reported before) to the block listeners.
+
+        For a swarm-level fast path that ends frames itself (:mod:`cosim.firmware.radio_loop`);
+        it runs only while the medium has no frame listener but the firmware's.
+        """
+        for block_listener in self._block_listeners:
+            block_listener(block)
 
     def _report(self, frame: Frame, out: OutcomeArray) -> None:
         """Hand one frame's outcomes to every listener, in subscription order, then to the block listeners."""

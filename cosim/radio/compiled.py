@@ -64,11 +64,50 @@ class CompiledMedium(PhysicalBase):
     def _candidates(self, sender: int) -> NDArray[np.int64]:
         """k-d tree candidates of ``sender`` (the tree refreshed after a position change)."""
         assert self._cull is not None
+        self._refresh()
+        return self._cull.candidates(sender)
+
+    def _refresh(self) -> None:
+        """Let the tree see the positions, if they changed since it last did."""
+        assert self._cull is not None
         state = self._state
         if state.version != self._version:
             self._version = state.version
             self._cull.refresh(state.position)
-        return self._cull.candidates(sender)
+
+    # -- for the swarm radio loop (cosim.firmware.radio_loop), which runs the per-frame work itself
+
+    @property
+    def candidates_stale(self) -> bool:
+        """Whether the positions changed since the tree last saw them (False without culling)."""
+        return self._cull is not None and self._state.version != self._version
+
+    def candidate_table(self) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """Every sender's candidates as CSR ``(indptr, indices)``, after the tree saw the positions.
+
+        Call it where :meth:`transmit` would refresh the tree (before a transmit, after a position
+        change), so that it is rebuilt on the same positions.
+        """
+        assert self._cull is not None, "no culling"
+        self._refresh()
+        return self._cull.table()
+
+    @property
+    def slot_arrays(self) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.int8]]:
+        """The kernels' slot arrays ``(F, I, R)`` (see :mod:`cosim.radio.kernels`); new ones after a grow."""
+        return self._F, self._I, self._R
+
+    def deaf_s(self, payload_bytes: int) -> float:
+        """Ramp-up plus airtime of a frame of ``payload_bytes``, s."""
+        return float(self._deaf[payload_bytes])
+
+    def loss_rows(self) -> NDArray[np.float64]:
+        """The next loss uniforms, one row per frame end (see :meth:`LossDraws.rest`)."""
+        return self._draws.rest()
+
+    def count_ended_elsewhere(self, n_frames: int, n_ended: int) -> None:
+        """Frames sent and ended by the swarm loop so far (the counters it took over)."""
+        self._n_frames, self._n_ended = n_frames, n_ended
 
     def transmit(self, sender: int, payload: bytes) -> Frame:
         """Start sending ``payload`` from ``sender`` now (see :meth:`PhysicalMedium.transmit`)."""
@@ -78,13 +117,13 @@ class CompiledMedium(PhysicalBase):
         t = float(now)  # env.now is the int 0 until time first advances: one kernel signature, not two
         slot = kernels.transmit(state.position, cand, self._F, self._I, self._R, sender, t, deaf)
         if slot < 0:  # no free slot: more frames on air at once than ever before
-            self._grow()
+            self.grow_slots()
             slot = kernels.transmit(state.position, cand, self._F, self._I, self._R, sender, t, deaf)
         self._frames[slot] = frame
         Timeout(self._env, deaf, slot).callbacks.append(self._end_cb)
         return frame
 
-    def _grow(self) -> None:
+    def grow_slots(self) -> None:
         """Twice the slots."""
         self._F, self._I, self._R = kernels.grown(self._F, self._I, self._R)
         self._frames.extend([None] * len(self._frames))

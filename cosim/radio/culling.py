@@ -58,6 +58,7 @@ class Neighbours:
         self._built: FloatArray | None = None
         self._tree: cKDTree | None = None
         self._cache: dict[int, IntArray] = {}
+        self._table: tuple[IntArray, IntArray] | None = None
         self.n_builds = 0
 
     def refresh(self, position: FloatArray) -> None:
@@ -70,6 +71,7 @@ class Neighbours:
         self._built = position.copy()
         self._tree = cKDTree(self._built)
         self._cache.clear()
+        self._table = None
         self.n_builds += 1
 
     def candidates(self, sender: int) -> IntArray:
@@ -80,3 +82,14 @@ class Neighbours:
             got = np.sort(np.asarray(self._tree.query_ball_point(self._built[sender], self._radius), dtype=np.intp))
             self._cache[sender] = got
         return got
+
+    def table(self) -> tuple[IntArray, IntArray]:
+        """Every agent's :meth:`candidates` as CSR: those of ``i`` are ``indices[indptr[i]:indptr[i + 1]]``."""
+        if self._table is None:
+            assert self._tree is not None and self._built is not None, "refresh() first"
+            lists = self._tree.query_ball_point(self._built, self._radius, return_sorted=True)
+            indptr = np.zeros(len(lists) + 1, dtype=np.intp)
+            np.cumsum([len(c) for c in lists], out=indptr[1:])
+            indices = np.fromiter((j for c in lists for j in c), dtype=np.intp, count=int(indptr[-1]))
+            self._table = indptr, indices
+        return self._table

@@ -1,0 +1,209 @@
+"""The swarm radio loop: every drone's transmit timers and frame ends in one compiled call per world event.
+
+On the per-event path each transmission costs a chain of Python calls and
+SimPy events (timer -> fire -> encode -> transmit -> end event -> outcomes ->
+decode -> receive -> re-arm). Between two events of the rest of the world
+(a dynamics step, a sample, a scenario event) nothing else reads or writes
+the swarm: positions and status change only there, and the firmware's phases
+are referenced to their own times. So the loop keeps the swarm's radio events
+in a heap of its own (:mod:`cosim.firmware.loop_kernels`) and, woken at the
+heap's earliest time, handles in one compiled call every event before the
+next world event, with the same kernels and the same random numbers as the
+per-event path: the numbers are those of the per-event path, bit for bit
+(``tests/test_radio_loop.py``).
+
+**Tie rule.** Radio events at the same instant as a world event run before it
+(the wake-up has SimPy priority URGENT, and a call handles the events at its
+own instant even when a world event shares it); on the per-event path the two
+run in the order they were scheduled. Exact ties of a frame or timer with a
+world event are measure-zero in real runs; the drones started together at
+t = 0 arm their first timers from that world event, as on the per-event path.
+
+**Scope.** The loop serves the compiled physical medium
+(:class:`~cosim.radio.compiled.CompiledMedium`, culled or not) with the
+compiled firmware's ``primary_phase``, ``periodic_random`` and ``dual_phase``
+midpoint schedules. Frames go to the medium's block listeners, a block per
+call. Anything else takes the per-event path (:func:`why_not` says why): the
+NumPy paths, the fidelity and ideal media, the slotted desync rule, and a
+frame listener other than the firmware's (a frame listener expects to run at
+the frame's end, inside the kernel's time).
+"""
+
+from __future__ import annotations
+
+import math
+from heapq import heappush
+from typing import TYPE_CHECKING
+
+import numpy as np
+import simpy
+from simpy.events import URGENT, Event
+
+from cosim.firmware import loop_kernels as lk
+from cosim.radio.base import FrameBlock
+from cosim.radio.compiled import CompiledMedium
+from cosim.state import SwarmState
+
+if TYPE_CHECKING:
+    from cosim.firmware.app import SwarmFirmware
+
+SWARM, PER_EVENT = "swarm (compiled)", "per event"
+"""The values of the ``radio_loop`` attribute."""
+DITHER_BLOCK = 64  # post-fire delay uniforms drawn per drone at a time
+OUTCOME_BLOCK_CELLS = 1 << 20  # outcome cells per output block (frames per block: this / n, 1 to 256)
+MAX_AGENTS = 65536  # the pulse's 16-bit sender id
+
+
+def why_not(medium: object, firmware: SwarmFirmware) -> str | None:
+    """Why the swarm loop cannot run this medium and firmware (None: it can)."""
+    if type(medium) is not CompiledMedium:
+        return f"the medium is {type(medium).__name__}, not the compiled physical medium"
+    if not firmware.compiled:
+        return "the firmware runs its NumPy reference"
+    if firmware.slotted is not None:
+        return "the slotted desync rule is not in the loop"
+    if medium.frame_listeners != (firmware.on_frame,):
+        return "a frame listener other than the firmware's is subscribed"
+    if firmware.state.n_agents > MAX_AGENTS:
+        return f"{firmware.state.n_agents} agents do not fit the pulse's 16-bit sender id"
+    if firmware.armed:
+        return "transmit timers were armed before the loop"
+    return None
+
+
+class RadioLoop:
+    """The swarm's transmit timers and frame ends, run in compiled calls between world events.
+
+    Parameters
+    ----------
+    env : the kernel.
+    medium : the compiled medium; its frames go to its block listeners.
+    firmware : the compiled firmware, whose timers the loop now holds (:meth:`push_timer`).
+    state : the swarm state (positions and status are read, never written).
+    """
+
+    def __init__(self, env: simpy.Environment, medium: CompiledMedium, firmware: SwarmFirmware,
+                 state: SwarmState) -> None:
+        n = state.n_agents
+        self._env, self._medium, self._fw, self._state = env, medium, firmware, state
+        cap = 4 * n + 64
+        self._ht, self._hi = np.zeros(cap), np.zeros((4, cap), dtype=np.int64)
+        L = self._L = np.zeros(lk.N_L, dtype=np.int64)
+        L[lk.L_CULLED], L[lk.L_COUNT_OWN] = medium.culled, firmware.cfg.swarming.count_own_pulse
+        L[lk.L_PAYLOAD], L[lk.L_N_FRAMES], L[lk.L_N_ENDED] = firmware.payload_bytes, medium.n_frames, medium.n_ended
+        self._LF = np.array([medium.deaf_s(firmware.payload_bytes), firmware.cfg.firmware.desync_dither_fraction])
+        slots = medium.slot_arrays[2].shape[1]
+        self._slot_f, self._slot_index = np.zeros((slots, 3)), np.zeros(slots, dtype=np.int64)
+        k = max(1, min(256, OUTCOME_BLOCK_CELLS // n))
+        self._out_i, self._out_f = np.zeros((3, k), dtype=np.int64), np.zeros((3, k))
+        self._out_o = np.zeros((k, n), dtype=np.int8)
+        self._dither, self._dcur = np.zeros((n, DITHER_BLOCK)), np.full(n, DITHER_BLOCK, dtype=np.int64)
+        self._loss = np.zeros((0, n))
+        self._indptr = self._indices = np.zeros(1, dtype=np.int64)
+        self._idx = np.zeros(n, dtype=np.int64)
+        self._wake_at, self._wake_token = math.inf, 0
+        self.n_calls = 0
+        fw, sm = firmware, firmware.smoother
+        self._fw_args = (fw.token, fw.last_sender, fw.theta0, fw.theta_t, fw.omega, fw.swarm_from)
+        self._fw_args2 = (sm.value, sm.gain, sm.count, sm.ring, fw.velocity_xy, fw.carrot_xy, fw.awaiting_next,
+                          fw.last_heard, fw.prev_heard, fw.prev_fire, fw.last_fire, fw.tx_period, fw.psi0, fw.psi_t,
+                          fw.slot_s, *fw.kernel_parameters, fw.rearm_buffer, self._idx)
+
+    @property
+    def pending(self) -> int:
+        """Events in the heap (stale timers included)."""
+        return int(self._L[lk.L_SIZE])
+
+    def push_timer(self, agent: int, token: int, t: float) -> None:
+        """Arm ``agent``'s transmit timer for ``t`` (from a world event: start, join, set_frequency)."""
+        if self._L[lk.L_SIZE] == len(self._ht):
+            self._grow_heap()
+        lk.push(self._ht, self._hi, self._L, t, lk.TIMER, agent, token)
+        if t < self._wake_at:
+            self._schedule_wake(t)
+
+    def _schedule_wake(self, t: float) -> None:
+        """Wake up at exactly ``t`` (SimPy's delay form, now + (t - now), can miss t by an ulp)."""
+        self._wake_at = t
+        self._wake_token += 1
+        event = Event(self._env)
+        event._ok, event._value = True, self._wake_token
+        event.callbacks.append(self._on_wake)
+        env = self._env
+        heappush(env._queue, (t, URGENT, next(env._eid), event))  # type: ignore[attr-defined]
+
+    def _on_wake(self, event: Event) -> None:
+        if event.value != self._wake_token:  # superseded by an earlier wake-up
+            return
+        self._wake_at = math.inf
+        self._advance(self._env.peek(), float(self._env.now))
+        if self._L[lk.L_SIZE] > 0:
+            self._schedule_wake(float(self._ht[0]))
+
+    def _advance(self, limit: float, now: float) -> None:
+        """Handle every radio event before ``limit`` (and those at ``now``), then report the frames."""
+        L, medium, fw = self._L, self._medium, self._fw
+        L[lk.L_STALE] = medium.candidates_stale
+        sent = L[lk.L_N_FRAMES]
+        est = fw.position_estimate()
+        while True:
+            self.n_calls += 1
+            F, I, R = medium.slot_arrays
+            status = lk.run(limit, now, self._ht, self._hi, L, self._LF, F, I, R, self._state.position,
+                            self._state.status, self._indptr, self._indices, self._loss, self._dither, self._dcur,
+                            self._slot_f, self._slot_index, self._out_i, self._out_f, self._out_o, *self._fw_args,
+                            est, *self._fw_args2)
+            if status == lk.DONE:
+                break
+            self._provide(status)
+        self._flush()
+        medium.count_ended_elsewhere(int(L[lk.L_N_FRAMES]), int(L[lk.L_N_ENDED]))
+        fw.n_sent += int(L[lk.L_N_FRAMES] - sent)
+
+    def _provide(self, status: int) -> None:
+        """What :func:`loop_kernels.run` asked for before it can go on."""
+        if status == lk.BLOCK_FULL:
+            self._flush()
+        elif status == lk.NEED_LOSS:
+            self._loss = self._medium.loss_rows()
+            self._L[lk.L_LOSS_CURSOR] = 0
+        elif status == lk.NEED_DITHER:
+            a = int(self._L[lk.L_AGENT])
+            self._dither[a] = self._fw.dither_streams[a].random(DITHER_BLOCK)
+            self._dcur[a] = 0
+        elif status == lk.NEED_TREE:
+            self._indptr, self._indices = self._medium.candidate_table()
+            self._L[lk.L_STALE] = 0
+        elif status == lk.NEED_SLOTS:
+            self._medium.grow_slots()
+            slots = self._medium.slot_arrays[2].shape[1]
+            self._slot_f = _grown(self._slot_f, slots)
+            self._slot_index = _grown(self._slot_index, slots)
+        elif status == lk.NEED_HEAP:
+            self._grow_heap()
+        else:  # pragma: no cover - a status the kernel does not return
+            raise RuntimeError(f"unknown swarm loop status {status}")
+
+    def _grow_heap(self) -> None:
+        cap = 2 * len(self._ht)
+        self._ht = _grown(self._ht, cap)
+        hi = np.zeros((4, cap), dtype=np.int64)
+        hi[:, :self._hi.shape[1]] = self._hi
+        self._hi = hi
+
+    def _flush(self) -> None:
+        """Hand the frames ended since the last flush to the medium's block listeners."""
+        k = int(self._L[lk.L_BLOCK_K])
+        if k == 0:
+            return
+        oi, of = self._out_i, self._out_f
+        self._medium.report_block(FrameBlock(oi[0, :k], oi[1, :k], of[0, :k], of[1, :k], of[2, :k], oi[2, :k],
+                                             self._out_o[:k]))
+        self._L[lk.L_BLOCK_K] = 0
+
+
+def _grown(a: np.ndarray, length: int) -> np.ndarray:
+    """``a`` with its first axis zero-padded to ``length``."""
+    out = np.zeros((length, *a.shape[1:]), dtype=a.dtype)
+    out[:len(a)] = a
+    return out
