@@ -3,7 +3,10 @@
 Simultaneous events run in the order they were scheduled (SimPy is FIFO on
 equal times), an order that depends only on the config and the seed, so runs
 are reproducible. Scenario events are scheduled at build time, so they run
-before anything else scheduled for the same instant.
+before anything else scheduled for the same instant. Two exceptions: the
+dynamics step runs after everything else at its instant, and the swarm radio
+loop (the default where it applies, :mod:`cosim.firmware.radio_loop`) runs the
+swarm's radio events before the other events of their instant.
 """
 
 from __future__ import annotations

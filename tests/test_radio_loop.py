@@ -38,6 +38,8 @@ RUNS = {
     "culled_moving": ([*CULLED, "radio.loss_probability=0.1"], 3.0),
     # 120 drones in one domain at 100 Hz: more than 16 frames on air (the slot table grows), loss blocks
     # of 136 rows run out, every drone's dither block of 64 runs out
+    # quadrotor + Lighthouse EKF: the firmware reads its estimate, a strided view, and drones may crash
+    "full_fidelity": (["config=n5_quincunx_quadrotor.toml", EVENTS], 3.0),
     "refills_and_growth": (["formation.kind=grid", "formation.count=120", "firmware.tx_rate_hz=100.0",
                             "radio.loss_probability=0.1", "radio.data_rate=250K"], 1.5),
 }
@@ -66,7 +68,9 @@ def _state(world: World) -> dict[str, np.ndarray]:
 @pytest.mark.parametrize("name", sorted(RUNS))
 def test_swarm_loop_equals_the_per_event_path(name: str) -> None:
     sets, duration = RUNS[name]
-    cfg = load_config(CONFIGS / "n5_quincunx.toml", [f"duration_s={duration}", *sets]).config
+    config = next((s.removeprefix("config=") for s in sets if s.startswith("config=")), "n5_quincunx.toml")
+    sets = [s for s in sets if not s.startswith("config=")]
+    cfg = load_config(CONFIGS / config, [f"duration_s={duration}", *sets]).config
     worlds = {loop: World(cfg, 7, compiled=True, swarm_loop=loop) for loop in (False, True)}
     frames = {loop: _frames(w) for loop, w in worlds.items()}
     for world in worlds.values():

@@ -43,9 +43,10 @@ import simpy
 from numpy.typing import NDArray
 
 from cosim.analysis.theory import tdma_slots
-from cosim.config.models import CouplingStart, DesyncRule, SetpointMode, SimConfig, Smoothing, TxSchedule
+from cosim.config.models import CouplingStart, DesyncRule, SetpointMode, SimConfig, TxSchedule
 from cosim.dynamics.kinematic import limit_speed
 from cosim.firmware import kernels, slotted_kernels
+from cosim.firmware.command import FlightCommand
 from cosim.firmware.coupling import TWO_PI, desync_shift, swarm_displacement, wrap_phase
 from cosim.firmware.payload import PULSE_BYTES, Pulse, decode_pulse, encode_pulse
 from cosim.firmware.slotted import NO_SENDER, SlottedDesync
@@ -99,12 +100,12 @@ class SwarmFirmware:
         self._schedule = cfg.firmware.tx_schedule
         self._k = cfg.oscillator.coupling_k
         self._couple_when_swarming = cfg.oscillator.coupling_from == CouplingStart.SWARMING
-        self._dither = [stream(entropy, "firmware.dither", i) for i in range(n)]
+        self.dither_rngs = [stream(entropy, "firmware.dither", i) for i in range(n)]
         self.omega = np.full(n, TWO_PI * cfg.oscillator.natural_frequency_hz)
         self.theta0, self.theta_t = np.zeros(n), np.zeros(n)
         self.tx_period = np.full(n, 1.0 / cfg.firmware.tx_rate_hz)
         self.psi0, self.psi_t = np.zeros(n), np.zeros(n)
-        self._token = np.zeros(n, dtype=np.int64)
+        self.token = np.zeros(n, dtype=np.int64)  # a transmit timer is live while it carries its drone's token
         self.last_sender = np.full(n, NO_SENDER, dtype=np.int64)
         self.payload_bytes = cfg.firmware.payload_bytes or PULSE_BYTES
         self._init_desync(n, entropy)
@@ -113,17 +114,10 @@ class SwarmFirmware:
         self.velocity_xy = np.zeros((n, 2))
         self.carrot_xy = np.zeros((n, 2))
         self.swarm_from = np.full(n, np.inf)
-        self.climb_from, self.climb_z0 = np.zeros(n), np.zeros(n)
-        self._climb_until = -np.inf
-        landing = min(cfg.takeoff.landing_s, cfg.duration_s)
-        self._land_from = cfg.duration_s - landing if landing > 0 else np.inf
-        self._land_rate = -cfg.takeoff.altitude_m / landing if landing > 0 else 0.0
-        self._kz = cfg.firmware.altitude_gain_per_s
-        self._command = np.zeros((n, 3))
+        self.flight = FlightCommand(cfg, self.velocity_xy, self.carrot_xy, position_estimate, self.compiled)
         self.n_sent = 0
-        self._params, self._variants = _kernel_parameters(cfg, self.slotted is not None)
-        self._command_params = self._command_parameters()
-        self._rearm = np.zeros(n, dtype=np.intp)
+        self.kernel_params, self.kernel_variants = kernels.parameters(cfg, self.slotted is not None)
+        self.rearm_buffer = np.zeros(n, dtype=np.intp)  # kernels.receive writes the drones to rearm here
         self._loop: RadioLoop | None = None
 
     def _init_desync(self, n: int, entropy: int) -> None:
@@ -135,10 +129,6 @@ class SwarmFirmware:
             rngs = [stream(entropy, "firmware.reslot", i) for i in range(n)]
             self.slotted = SlottedDesync(self.tx_period, slots, fw.desync_nack_rounds, fw.desync_memory_periods,
                                          fw.desync_alpha, rngs)
-            # the compiled twin's packed scalars and scratch occupancy
-            self._slot_ints = np.array([slots, fw.desync_nack_rounds], dtype=np.int64)
-            self._slot_floats = np.array([fw.desync_memory_periods, fw.desync_alpha])
-            self._occupied = np.zeros(slots, dtype=np.bool_)
         self.last_fire = np.full(n, -np.inf)
         self.prev_fire = np.full(n, -np.inf)
         self.last_heard = np.full(n, -np.inf)
@@ -155,27 +145,7 @@ class SwarmFirmware:
     @property
     def armed(self) -> bool:
         """Whether any transmit timer was ever armed."""
-        return bool(self._token.any())
-
-    @property
-    def token(self) -> NDArray[np.int64]:
-        """Per-drone timer tokens, shape (n,): a timer is live while it carries its drone's token."""
-        return self._token
-
-    @property
-    def kernel_parameters(self) -> tuple[FloatArray, NDArray[np.int64]]:
-        """The packed parameters and variants of :mod:`cosim.firmware.kernels`."""
-        return self._params, self._variants
-
-    @property
-    def rearm_buffer(self) -> NDArray[np.intp]:
-        """Scratch (n,) into which :func:`kernels.receive` writes the drones to rearm."""
-        return self._rearm
-
-    @property
-    def dither_streams(self) -> list[np.random.Generator]:
-        """The per-drone generators of the midpoint rule's post-fire delays."""
-        return self._dither
+        return bool(self.token.any())
 
     def position_estimate(self) -> FloatArray:
         """The drones' own position estimates, shape (n, 3), m."""
@@ -209,15 +179,13 @@ class SwarmFirmware:
         self.smoother.reset(np.array([agent]))
         self.velocity_xy[agent] = 0.0
         self.carrot_xy[agent] = self._position()[agent, :2]
-        self.climb_from[agent] = t
-        self._climb_until = max(self._climb_until, t + self.cfg.takeoff.duration_s)
-        self.climb_z0[agent] = self._position()[agent, 2]
+        self.flight.take_off(agent, t, self._position()[agent, 2])
         self.swarm_from[agent] = t + self.cfg.takeoff.duration_s
         self._arm(agent)
 
     def stop(self, agent: int) -> None:
         """Drone ``agent`` stops transmitting and handling pulses (failed or gone)."""
-        self._token[agent] += 1
+        self.token[agent] += 1
         self.velocity_xy[agent] = 0.0
         self.swarm_from[agent] = np.inf
 
@@ -243,63 +211,14 @@ class SwarmFirmware:
         return wrap_phase(self.psi0 + TWO_PI / self.tx_period * (t - self.psi_t))
 
     def command(self, t: float) -> FloatArray:
-        """Velocity command of every drone at ``t``, shape (n, 3), m/s (a reused buffer).
-
-        Horizontal: the position loop towards the swarming setpoint, or the
-        velocity setpoint held since the last pulse. Vertical: altitude hold on
-        the drone's own estimate, with the take-off ramp as feed-forward.
-        """
-        sw = self.cfg.swarming
-        estimate = self._position()
-        if self.compiled:
-            self._command_params[kernels.C_CLIMB_UNTIL] = self._climb_until
-            kernels.command(t, estimate, self.velocity_xy, self.carrot_xy, self.climb_from, self.climb_z0,
-                            self._command_params, self._command)
-            return self._command
-        if sw.setpoint != SetpointMode.VELOCITY:
-            self.velocity_xy[:] = limit_speed(sw.position_loop_gain_per_s * (self.carrot_xy - estimate[:, :2]),
-                                            sw.max_speed_m_s)
-        cmd = self._command
-        cmd[:, :2] = self.velocity_xy
-        if t >= self._land_from:
-            cmd[:, :2] = 0.0
-            cmd[:, 2] = self._land_rate + self._kz * (self._landing_target(t) - estimate[:, 2])
-        elif t < self._climb_until:
-            z_target, feed_forward = self._climb_profile(t)
-            cmd[:, 2] = feed_forward + self._kz * (z_target - estimate[:, 2])
-        else:
-            cmd[:, 2] = self._kz * (self.cfg.takeoff.altitude_m - estimate[:, 2])
-        return cmd
-
-    def _command_parameters(self) -> FloatArray:
-        """The packed parameters of :func:`kernels.command` (the climb's end is refreshed per call)."""
-        cfg, c = self.cfg, np.zeros(kernels.N_COMMAND_PARAMS)
-        sw, takeoff = cfg.swarming, cfg.takeoff
-        c[kernels.C_LOOP_GAIN], c[kernels.C_MAX_SPEED] = sw.position_loop_gain_per_s, sw.max_speed_m_s
-        c[kernels.C_KZ], c[kernels.C_LAND_FROM], c[kernels.C_LAND_RATE] = self._kz, self._land_from, self._land_rate
-        c[kernels.C_TAKEOFF_S], c[kernels.C_ALTITUDE] = takeoff.duration_s, takeoff.altitude_m
-        c[kernels.C_DURATION], c[kernels.C_POSITION_LOOP] = cfg.duration_s, sw.setpoint != SetpointMode.VELOCITY
-        return c
-
-    def _landing_target(self, t: float) -> float:
-        """Altitude target of the landing ramp at ``t`` (reaches 0 at the end of the run), m."""
-        takeoff = self.cfg.takeoff
-        left = max(self.cfg.duration_s - t, 0.0)
-        return takeoff.altitude_m * min(left / (self.cfg.duration_s - self._land_from), 1.0)
-
-    def _climb_profile(self, t: float) -> tuple[FloatArray, FloatArray]:
-        """Altitude target and climb rate of the take-off ramp at ``t``, shapes (n,)."""
-        takeoff = self.cfg.takeoff
-        duration = max(takeoff.duration_s, 1e-9)
-        progress = np.clip((t - self.climb_from) / duration, 0.0, 1.0)
-        rise = takeoff.altitude_m - self.climb_z0
-        return self.climb_z0 + rise * progress, np.where(progress < 1.0, rise / duration, 0.0)
+        """Velocity command of every drone at ``t``, shape (n, 3), m/s (see :class:`FlightCommand`)."""
+        return self.flight(t)
 
     # -- transmit side -------------------------------------------------------------
 
     def _arm(self, agent: int) -> None:
         """(Re)schedule drone ``agent``'s next transmission; older timers become stale."""
-        self._token[agent] += 1
+        self.token[agent] += 1
         if self.slotted is not None:
             delay = self.slotted.next_fire[agent] - self.env.now
             # psi reaches 2 pi at the next firing
@@ -310,20 +229,20 @@ class SwarmFirmware:
             rate = TWO_PI / self.tx_period[agent]
             delay = (TWO_PI - self.psi0[agent]) / rate - (self.env.now - self.psi_t[agent])
         if self._loop is not None:
-            self._loop.push_timer(agent, int(self._token[agent]), self.env.now + max(delay, 0.0))
+            self._loop.push_timer(agent, int(self.token[agent]), self.env.now + max(delay, 0.0))
             return
         timer = self.env.timeout(max(delay, 0.0))
-        timer.callbacks.append(partial(self._on_timer, agent, int(self._token[agent])))
+        timer.callbacks.append(partial(self._on_timer, agent, int(self.token[agent])))
 
     def _on_timer(self, agent: int, token: int, _event: simpy.Event) -> None:
-        if token != self._token[agent] or self.state.status[agent] != _FLYING:
+        if token != self.token[agent] or self.state.status[agent] != _FLYING:
             return
         t = self.env.now
         if self._schedule == TxSchedule.PRIMARY_PHASE:
             self.theta0[agent] += self.omega[agent] * (t - self.theta_t[agent]) - TWO_PI
             self.theta_t[agent] = t
         elif self.slotted is not None:
-            if not self._fire_slotted(agent, t):
+            if not slotted_kernels.fire_either(self.slotted, agent, t, self.compiled):
                 self._arm(agent)
                 return
         else:
@@ -336,44 +255,11 @@ class SwarmFirmware:
             if self.compiled:
                 sm = self.smoother
                 kernels.own_pulse(agent, self._position(), sm.value, sm.gain, sm.count, sm.ring, self.velocity_xy,
-                                  self.carrot_xy, self._params, self._variants)
+                                  self.carrot_xy, self.kernel_params, self.kernel_variants)
             else:
                 own = np.array([agent])
                 self._apply_displacement(own, np.zeros((1, 2)), self._position()[own, :2])
         self._arm(agent)
-
-    def _fire_slotted(self, agent: int, t: float) -> bool:
-        """The slotted rule at drone ``agent``'s timer: True if it transmits now."""
-        sl = self.slotted
-        assert sl is not None
-        if not self.compiled:
-            sends = sl.fire(agent, t)
-            sl.refill([agent])
-            return sends
-        sends = slotted_kernels.fire(agent, t, sl.heard, sl.period_s, sl.last_fire, sl.target, sl.next_fire,
-                                     sl.awaiting, sl.nacks, sl.uniform, sl.n_used, self._slot_ints, self._slot_floats,
-                                     self._occupied) == 1
-        if not sends:
-            sl.n_reslots += 1
-            sl.refill([agent])
-        return sends
-
-    def _hear_slotted(self, idx: NDArray[np.intp], pulse: Pulse, t_sent: float, t: float) -> list[int]:
-        """The slotted rule's bookkeeping for receivers ``idx``; returns the drones to rearm (ascending)."""
-        sl = self.slotted
-        assert sl is not None
-        if not self.compiled:
-            rearm = sl.hear(idx, pulse.sender, t_sent, pulse.pred, t)
-            sl.refill(idx)
-            return rearm
-        count, reslots = slotted_kernels.hear(
-            idx, pulse.sender, t_sent, pulse.pred, t, sl.heard, sl.period_s, sl.last_fire, sl.target, sl.next_fire,
-            sl.awaiting, sl.nacks, sl.uniform, sl.n_used, self._slot_ints, self._slot_floats, self._occupied,
-            self._rearm)
-        if reslots:
-            sl.n_reslots += reslots
-            sl.refill(np.flatnonzero(sl.n_used))
-        return self._rearm[:count].tolist()
 
     def _fire_hidden(self, agent: int, t: float) -> None:
         self.prev_fire[agent], self.last_fire[agent] = self.last_fire[agent], t
@@ -382,7 +268,7 @@ class SwarmFirmware:
         if self._schedule == TxSchedule.DUAL_PHASE:
             self.prev_heard[agent] = self.last_heard[agent]
             self.awaiting_next[agent] = True
-            delay = self._dither[agent].uniform(0.0, self.cfg.firmware.desync_dither_fraction * self.slot_s[agent])
+            delay = self.dither_rngs[agent].uniform(0.0, self.cfg.firmware.desync_dither_fraction * self.slot_s[agent])
             self.psi0[agent] = -TWO_PI * delay / self.tx_period[agent]
 
     def _send(self, agent: int, t: float) -> None:
@@ -410,7 +296,8 @@ class SwarmFirmware:
         else:
             self._receive_reference(idx, pulse, t, t_sent)
         if self.slotted is not None:
-            for agent in self._hear_slotted(idx, pulse, t_sent, t):
+            for agent in slotted_kernels.hear_either(self.slotted, idx, pulse.sender, t_sent, pulse.pred, t,
+                                                     self.compiled, self.rearm_buffer):
                 self._arm(agent)
 
     def _receive_reference(self, idx: NDArray[np.intp], pulse: Pulse, t: float, t_sent: float) -> None:
@@ -438,9 +325,10 @@ class SwarmFirmware:
             self.theta0, self.theta_t, self.omega, self.swarm_from, self._position(),
             sm.value, sm.gain, sm.count, sm.ring, self.velocity_xy, self.carrot_xy,
             self.awaiting_next, self.last_heard, self.prev_heard, self.prev_fire, self.last_fire,
-            self.tx_period, self.psi0, self.psi_t, self.slot_s, self._params, self._variants, self._rearm,
+            self.tx_period, self.psi0, self.psi_t, self.slot_s, self.kernel_params, self.kernel_variants,
+            self.rearm_buffer,
         )
-        for agent in self._rearm[:n_rearm].tolist():
+        for agent in self.rearm_buffer[:n_rearm].tolist():
             self._arm(agent)
 
     def _swarm(self, idx: NDArray[np.intp], dtheta: FloatArray, x_j: tuple[float, float], sender: int, t: float) -> None:
@@ -486,26 +374,3 @@ class SwarmFirmware:
         self.slot_s[ok] = 0.5 * (t_sent - self.prev_heard[ok])
         for agent in ok.tolist():
             self._arm(agent)
-
-
-_SCHEDULE_CODE = {TxSchedule.PRIMARY_PHASE: 0, TxSchedule.PERIODIC_RANDOM: 1, TxSchedule.DUAL_PHASE: 2}
-_SLOTTED_CODE = 3  # dual_phase with the slotted rule: its bookkeeping is not in the kernel
-_SMOOTHING_CODE = {Smoothing.NONE: 0, Smoothing.EXPONENTIAL: 1, Smoothing.MOVING_AVERAGE: 2}
-_SETPOINT_CODE = {SetpointMode.VELOCITY: 0, SetpointMode.POSITION: 1, SetpointMode.POSITION_STEP: 2}
-
-
-def _kernel_parameters(cfg: SimConfig, slotted: bool) -> tuple[FloatArray, NDArray[np.int64]]:
-    """The packed float parameters and model variants of :mod:`cosim.firmware.kernels`."""
-    sw, fw = cfg.swarming, cfg.firmware
-    p = np.zeros(kernels.N_FLOAT_PARAMS)
-    p[kernels.P_K], p[kernels.P_A], p[kernels.P_J] = cfg.oscillator.coupling_k, sw.a, sw.j
-    p[kernels.P_B_LENGTH], p[kernels.P_MIN_DISTANCE] = sw.b * sw.length_scale_m, sw.min_distance_m
-    p[kernels.P_ALPHA], p[kernels.P_DESYNC_ALPHA] = sw.smoothing_alpha, fw.desync_alpha
-    p[kernels.P_POSITION_STEP], p[kernels.P_MAX_LEAD] = sw.position_gain * sw.length_scale_m, sw.max_lead_m
-    p[kernels.P_VELOCITY_STEP], p[kernels.P_MAX_SPEED] = sw.velocity_gain_per_s * sw.length_scale_m, sw.max_speed_m_s
-    v = np.zeros(kernels.N_VARIANTS, dtype=np.int64)
-    v[kernels.V_SCHEDULE] = _SLOTTED_CODE if slotted else _SCHEDULE_CODE[fw.tx_schedule]
-    v[kernels.V_SMOOTHING] = _SMOOTHING_CODE[sw.smoothing]
-    v[kernels.V_SETPOINT], v[kernels.V_WINDOW] = _SETPOINT_CODE[sw.setpoint], sw.smoothing_window
-    v[kernels.V_COUPLE_WHEN_SWARMING] = cfg.oscillator.coupling_from == CouplingStart.SWARMING
-    return p, v

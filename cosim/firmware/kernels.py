@@ -18,6 +18,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from cosim.config.models import CouplingStart, SetpointMode, SimConfig, Smoothing, TxSchedule
 from cosim.jit import jit
 
 TWO_PI = 2.0 * math.pi
@@ -32,6 +33,28 @@ N_FLOAT_PARAMS = 11
 # phase rule applied only once swarming (1) or from switch-on (0)
 V_SCHEDULE, V_SMOOTHING, V_SETPOINT, V_WINDOW, V_COUPLE_WHEN_SWARMING = 0, 1, 2, 3, 4
 N_VARIANTS = 5
+
+_SCHEDULE_CODE = {TxSchedule.PRIMARY_PHASE: 0, TxSchedule.PERIODIC_RANDOM: 1, TxSchedule.DUAL_PHASE: 2}
+_SLOTTED_CODE = 3  # dual_phase with the slotted rule: its bookkeeping is not in the kernel
+_SMOOTHING_CODE = {Smoothing.NONE: 0, Smoothing.EXPONENTIAL: 1, Smoothing.MOVING_AVERAGE: 2}
+_SETPOINT_CODE = {SetpointMode.VELOCITY: 0, SetpointMode.POSITION: 1, SetpointMode.POSITION_STEP: 2}
+
+
+def parameters(cfg: SimConfig, slotted: bool) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """The packed float parameters and model variants of :mod:`cosim.firmware.kernels`."""
+    sw, fw = cfg.swarming, cfg.firmware
+    p = np.zeros(N_FLOAT_PARAMS)
+    p[P_K], p[P_A], p[P_J] = cfg.oscillator.coupling_k, sw.a, sw.j
+    p[P_B_LENGTH], p[P_MIN_DISTANCE] = sw.b * sw.length_scale_m, sw.min_distance_m
+    p[P_ALPHA], p[P_DESYNC_ALPHA] = sw.smoothing_alpha, fw.desync_alpha
+    p[P_POSITION_STEP], p[P_MAX_LEAD] = sw.position_gain * sw.length_scale_m, sw.max_lead_m
+    p[P_VELOCITY_STEP], p[P_MAX_SPEED] = sw.velocity_gain_per_s * sw.length_scale_m, sw.max_speed_m_s
+    v = np.zeros(N_VARIANTS, dtype=np.int64)
+    v[V_SCHEDULE] = _SLOTTED_CODE if slotted else _SCHEDULE_CODE[fw.tx_schedule]
+    v[V_SMOOTHING] = _SMOOTHING_CODE[sw.smoothing]
+    v[V_SETPOINT], v[V_WINDOW] = _SETPOINT_CODE[sw.setpoint], sw.smoothing_window
+    v[V_COUPLE_WHEN_SWARMING] = cfg.oscillator.coupling_from == CouplingStart.SWARMING
+    return p, v
 
 
 @jit

@@ -107,7 +107,7 @@ class RadioLoop:
         self._fw_args = (fw.token, fw.last_sender, fw.theta0, fw.theta_t, fw.omega, fw.swarm_from)
         self._fw_args2 = (sm.value, sm.gain, sm.count, sm.ring, fw.velocity_xy, fw.carrot_xy, fw.awaiting_next,
                           fw.last_heard, fw.prev_heard, fw.prev_fire, fw.last_fire, fw.tx_period, fw.psi0, fw.psi_t,
-                          fw.slot_s, *fw.kernel_parameters, fw.rearm_buffer, self._idx)
+                          fw.slot_s, fw.kernel_params, fw.kernel_variants, fw.rearm_buffer, self._idx)
 
     @property
     def pending(self) -> int:
@@ -169,7 +169,7 @@ class RadioLoop:
             self._L[lk.L_LOSS_CURSOR] = 0
         elif status == lk.NEED_DITHER:
             a = int(self._L[lk.L_AGENT])
-            self._dither[a] = self._fw.dither_streams[a].random(DITHER_BLOCK)
+            self._dither[a] = self._fw.dither_rngs[a].random(DITHER_BLOCK)
             self._dcur[a] = 0
         elif status == lk.NEED_TREE:
             self._indptr, self._indices = self._medium.candidate_table()

@@ -131,6 +131,10 @@ class SlottedDesync:
         self.uniform = np.array([rng.random(POOL) for rng in rngs]).reshape(n, POOL)
         self.n_used = np.zeros(n, dtype=np.int64)
         self.n_reslots = 0
+        # the compiled twin's packed scalars and scratch occupancy (cosim.firmware.slotted_kernels)
+        self.packed_ints = np.array([n_slots, nack_rounds], dtype=np.int64)
+        self.packed_floats = np.array([memory_periods, alpha])
+        self.occupied = np.zeros(n_slots, dtype=np.bool_)
 
     def grid_s(self, agent: int) -> float:
         """Grid step of drone ``agent``, s."""

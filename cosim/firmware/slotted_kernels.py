@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cosim.firmware.slotted import _NEAR_SLOTS, _REARM_FAR_S, _REARM_NEAR_S, NO_SENDER
+from cosim.firmware.slotted import _NEAR_SLOTS, _REARM_FAR_S, _REARM_NEAR_S, NO_SENDER, SlottedDesync
 from cosim.jit import jit
 
 
@@ -169,3 +169,37 @@ def hear(idx: np.ndarray, sender: int, t_sent: float, pred: int, t: float, heard
             rearm[count] = i
             count += 1
     return count, reslots
+
+
+def fire_either(sl: SlottedDesync, agent: int, t: float, compiled: bool) -> bool:
+    """The rule at drone ``agent``'s timer (compiled or the reference), draws refilled: True if it transmits now."""
+    if not compiled:
+        sends = sl.fire(agent, t)
+        sl.refill([agent])
+        return sends
+    sends = fire(agent, t, sl.heard, sl.period_s, sl.last_fire, sl.target, sl.next_fire, sl.awaiting, sl.nacks,
+                 sl.uniform, sl.n_used, sl.packed_ints, sl.packed_floats, sl.occupied) == 1
+    if not sends:
+        sl.n_reslots += 1
+        sl.refill([agent])
+    return sends
+
+
+def hear_either(sl: SlottedDesync, idx: np.ndarray, sender: int, t_sent: float, pred: int, t: float,
+                compiled: bool, rearm: np.ndarray) -> list[int]:
+    """The rule's bookkeeping for receivers ``idx`` (compiled or the reference); the drones to rearm, ascending.
+
+    ``rearm``: (n,) scratch of the compiled path.
+    """
+    if not compiled:
+        again = sl.hear(idx, sender, t_sent, pred, t)
+        sl.refill(idx)
+        return again
+    count, reslots = hear(idx, sender, t_sent, pred, t, sl.heard, sl.period_s, sl.last_fire, sl.target,
+                          sl.next_fire, sl.awaiting, sl.nacks, sl.uniform, sl.n_used, sl.packed_ints,
+                          sl.packed_floats, sl.occupied, rearm)
+    if reslots:
+        sl.n_reslots += reslots
+        sl.refill(np.flatnonzero(sl.n_used))
+    rearm_list: list[int] = rearm[:count].tolist()
+    return rearm_list

@@ -38,7 +38,10 @@ first out. The loss draws (one ``rng.random(n_agents)`` per frame, only when
 which gives the same numbers) are therefore made in ``(t_end, index)`` order.
 Other events scheduled for exactly ``t_end`` (status changes, dynamics steps)
 run before or after the end event in the order they were scheduled; the
-RECEIVER_DOWN test sees the status as it is when the end event runs.
+RECEIVER_DOWN test sees the status as it is when the end event runs. (When
+the World runs the swarm radio loop, :mod:`cosim.firmware.radio_loop`, the
+swarm's frame ends and transmit timers run before the other events of their
+instant, and frames reach the block listeners a block at a time.)
 
 The outcome array is new for every frame and passed to all of that frame's
 listeners: a listener may keep it, but must not modify it (copy it first).
