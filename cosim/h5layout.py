@@ -1,12 +1,12 @@
-"""Low-level h5py layout of a result file: scales, variables, and the radio and event logs.
+"""Low-level h5py layout of a result file: scales, variables, attributes, the metadata cache, the event log.
 
 The calls here are the ones that ``xr.open_dataset(path, engine="h5netcdf")``
 reads without warnings: every group has its own dimension scales (a scale's
 dataset name is its dimension name), every axis of every variable has a scale
 attached, strings are variable-length UTF-8, and booleans become ``int8``.
 :class:`Variable` describes a sampled signal of the root group;
-:class:`FrameLog` and :class:`EventLog` own the ``radio`` and ``events``
-groups. Only :class:`cosim.recorder.Recorder` uses this module.
+:class:`EventLog` owns the ``events`` group (the ``radio`` group is
+:mod:`cosim.h5frames`'s). Only the recorder and those modules use this one.
 """
 
 from __future__ import annotations
@@ -19,13 +19,13 @@ from typing import Any
 
 import h5py
 import numpy as np
+from h5py import h5s
 from numpy.typing import NDArray
 
-from cosim.radio.outcomes import FLAG_MEANINGS, N_OUTCOMES, Outcome
+from cosim.radio.outcomes import Outcome
 
 GZIP: dict[str, Any] = {"compression": "gzip", "compression_opts": 4, "shuffle": True}
 COUNTED = tuple(o for o in Outcome if o is not Outcome.SENDER)
-_BELOW = int(Outcome.BELOW_SENSITIVITY)
 """Outcomes counted per frame as ``n_<name>``; the sender's own code is not."""
 MAX_PAYLOAD = 32767  # payload_bytes is stored as i2
 RESERVED_NAMES = frozenset({"time", "agent", "axis", "radio", "events", "provenance"})
@@ -137,7 +137,9 @@ def attr_value(key: str, value: Any) -> Any:
         return np.int8(value)  # h5py stores bool as an HDF5 enum, which is not valid netCDF
     if isinstance(value, int) and not -(2**63) <= value < 2**63:
         raise ValueError(f"attribute {key!r}: int outside int64 (store it as a str), got {value!r}")
-    if isinstance(value, str | int | float | np.integer | np.floating):
+    if isinstance(value, str):
+        return str(value)  # a StrEnum member as its plain str: h5py cannot store the subclass
+    if isinstance(value, int | float | np.integer | np.floating):
         return value
     if isinstance(value, np.ndarray | list | tuple):
         arr = np.asarray(value)
@@ -207,138 +209,26 @@ class LinkSpec:
     max_rows: int = 5_000_000  # ~100 MB before compression; a range-limited N = 1000 minute is ~6e5
 
 
-class FrameLog:
-    """Buffers and datasets of the ``radio`` group, one row per frame.
-
-    Outcome codes are counted per block, not per frame, and sparsely: in a
-    range-limited swarm almost every cell is BELOW_SENSITIVITY, so only the
-    other cells are located (one ``np.nonzero``) and counted per frame and per
-    agent with ``np.bincount``; BELOW_SENSITIVITY is what remains. That keeps
-    :meth:`cosim.recorder.Recorder.frame` down to a few buffer assignments and
-    the block cost proportional to the receptions in range.
-    """
-
-    def __init__(
-        self, f: h5py.File, agent_ids: tuple[str, ...], store_matrix: bool, rows: int, links: LinkSpec
-    ) -> None:
-        from cosim.h5links import LinkLog
-
-        g = f.create_group("radio", track_order=True)
-        n = len(agent_ids)
-        g.attrs["outcome_matrix"] = "full" if store_matrix else "omitted"
-        self.frame = make_scale(g, "frame", dtype="i8", unlimited=True, chunk=rows)
-        self.frame.attrs["long_name"] = "frame index, in order of logging (transmission end)"
-        agent = make_scale(g, "agent", str_array(agent_ids))
-        # the scale cannot be called "outcome": that name is the matrix's
-        code = make_scale(g, "outcome_code", str_array([o.name.lower() for o in Outcome]))
-        code.attrs["long_name"] = "outcome; label i stands for Outcome code i"
-        self.row_shape = (n,)
-        self.k = self.written = 0
-        self.start, self.end = np.empty(rows), np.empty(rows)
-        self.sender = np.empty(rows, dtype="i4")
-        self.payload = np.empty(rows, dtype="i2")
-        self.codes = np.empty((rows, n), dtype="i1")
-        self.totals = np.zeros((n, N_OUTCOMES), dtype="i8")
-        self.dsets = _frame_vars(g, self.frame, rows)
-        self.matrix = _outcome_matrix(g, self.frame, agent, rows) if store_matrix else None
-        self.totals_dset = g.create_dataset("agent_outcome_counts", data=self.totals)
-        self.totals_dset.dims[0].attach_scale(agent)
-        self.totals_dset.dims[1].attach_scale(code)
-        long_name = "frames per receiving agent and outcome (written when the run ends)"
-        set_attrs(self.totals_dset, {"units": "1", "long_name": long_name})
-        self.links = LinkLog(g, n, links.window_s, links.max_rows)
-
-    def bad_frame(self, tx_start: float, tx_end: float, sender: int, payload_bytes: int) -> None:
-        """Raise the ValueError for a frame whose scalars are out of range."""
-        raise ValueError(
-            f"bad frame: need tx_start <= tx_end, 0 <= sender < {self.row_shape[0]}, "
-            f"0 <= payload_bytes <= {MAX_PAYLOAD}; got tx_start={tx_start!r}, tx_end={tx_end!r}, "
-            f"sender={sender!r}, payload_bytes={payload_bytes!r}"
-        )
-
-    def bad_outcomes(self, outcomes: NDArray[Any]) -> None:
-        """Raise the ValueError for an outcome vector of the wrong shape or dtype."""
-        raise ValueError(
-            f"outcomes must have shape {self.row_shape} and an integer dtype, got {outcomes.shape} {outcomes.dtype}"
-        )
-
-    def flush(self) -> None:
-        """Count and append the buffered frames."""
-        k, n0 = self.k, self.written
-        if k == 0:
-            return
-        codes = self.codes[:k]
-        self._check_codes(codes, n0)
-        cells = np.flatnonzero(codes.ravel() != _BELOW)  # 8x faster than a 2-d np.nonzero
-        frame_i, agent_i = np.divmod(cells, codes.shape[1])
-        code = codes.ravel()[cells].astype(np.int64)
-        per_frame = np.bincount(frame_i * N_OUTCOMES + code, minlength=k * N_OUTCOMES).reshape(k, N_OUTCOMES)
-        per_frame[:, _BELOW] = codes.shape[1] - per_frame.sum(axis=1)
-        totals = np.bincount(agent_i * N_OUTCOMES + code, minlength=self.totals.size).reshape(self.totals.shape)
-        totals[:, _BELOW] = k - totals.sum(axis=1)
-        self.totals += totals
-        blocks: list[tuple[h5py.Dataset, NDArray[Any]]] = [
-            (self.frame, np.arange(n0, n0 + k)),
-            (self.dsets["tx_start"], self.start[:k]),
-            (self.dsets["tx_end"], self.end[:k]),
-            (self.dsets["sender"], self.sender[:k]),
-            (self.dsets["payload_bytes"], self.payload[:k]),
-        ]
-        blocks += [(self.dsets[_count_name(o)], per_frame[:, int(o)]) for o in COUNTED]
-        if self.matrix is not None:
-            blocks.append((self.matrix, codes))
-        append(blocks, n0)
-        self.links.add(self.start[:k], self.sender[:k], frame_i, agent_i, code)
-        self.written, self.k = n0 + k, 0
-
-    @staticmethod
-    def _check_codes(codes: NDArray[np.int8], n0: int) -> None:
-        if codes.min() >= 0 and codes.max() < N_OUTCOMES:
-            return
-        bad = int(np.argmax(((codes < 0) | (codes >= N_OUTCOMES)).any(axis=1)))
-        raise ValueError(f"frame {n0 + bad}: outcome codes must be 0..{N_OUTCOMES - 1}, got {codes[bad].tolist()}")
-
-    def write_totals(self) -> None:
-        """At the end of the run: store the per-agent totals and every link window still open."""
-        self.totals_dset[...] = self.totals
-        self.links.close()
-
-
-def _count_name(outcome: Outcome) -> str:
-    return f"n_{outcome.name.lower()}"
-
-
-def _frame_vars(g: h5py.Group, frame: h5py.Dataset, rows: int) -> dict[str, h5py.Dataset]:
-    var = var_maker(g, frame, rows)
-    dsets = {
-        "tx_start": var("tx_start", "f8", "s", "transmission start"),
-        "tx_end": var("tx_end", "f8", "s", "transmission end"),
-        "sender": var("sender", "i4", None, "sending agent, as an index into agent", index_of="agent"),
-        "payload_bytes": var("payload_bytes", "i2", "bytes", "payload length"),
-    }
-    for o in COUNTED:
-        name = _count_name(o)
-        dsets[name] = var(name, "i4", "1", f"number of agents with outcome {o.name.lower()}")
-    return dsets
-
-
-def _outcome_matrix(g: h5py.Group, frame: h5py.Dataset, agent: h5py.Dataset, rows: int) -> h5py.Dataset:
-    chunk = max(1, min(rows, 2**20 // agent.shape[0]))
-    matrix = make_var(g, "outcome", [frame, agent], dtype="i1", chunk=chunk)
-    attrs = {
-        "long_name": "outcome of the frame at each agent",
-        "flag_values": np.arange(N_OUTCOMES, dtype="i1"),
-        "flag_meanings": FLAG_MEANINGS,
-    }
-    set_attrs(matrix, attrs)
-    return matrix
-
-
 def append(blocks: Sequence[tuple[h5py.Dataset, NDArray[Any]]], n0: int) -> None:
-    """Grow each dataset along axis 0 and write its block at row ``n0``."""
+    """Grow each dataset along axis 0 and write its block at row ``n0``.
+
+    Numeric blocks go through h5py's low-level calls (extent, hyperslab,
+    write): the same bytes in the same chunks as ``dset[n0:n0 + k] = data``,
+    at less than half of its ~0.2 ms of Python per call.
+    """
     for dset, data in blocks:
-        dset.resize(n0 + len(data), axis=0)
-        dset[n0 : n0 + len(data)] = data
+        k = len(data)
+        if k == 0:
+            continue
+        if data.dtype.kind not in "biuf":  # strings: h5py's own conversion
+            dset.resize(n0 + k, axis=0)
+            dset[n0 : n0 + k] = data
+            continue
+        data = np.ascontiguousarray(data)
+        dset.id.set_extent((n0 + k, *data.shape[1:]))
+        file_space = dset.id.get_space()
+        file_space.select_hyperslab((n0, *(0 for _ in data.shape[1:])), data.shape)
+        dset.id.write(h5s.create_simple(data.shape), file_space, data)
 
 
 class EventLog:

@@ -36,13 +36,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cosim.h5layout import append, var_maker
-from cosim.radio.outcomes import HEARD, N_OUTCOMES, Outcome
+from cosim.radio.outcomes import HEARD, Outcome
 
 MAX_DENSE_AGENTS = 4096
 CHUNK_ROWS = 4096
-_HEARD_LUT = np.zeros(N_OUTCOMES, dtype=bool)
-_HEARD_LUT[[int(o) for o in HEARD]] = True
-_SENDER = int(Outcome.SENDER)
+_BELOW = int(Outcome.BELOW_SENSITIVITY)
+_DELIVERED = int(Outcome.DELIVERED)
+_UNCOUNTED = tuple(int(o) for o in Outcome if o not in HEARD and o not in (Outcome.SENDER, Outcome.BELOW_SENSITIVITY))
+"""Codes of a cell that neither heard the frame nor sent it (the sender's own cell counts one frame sent)."""
 
 
 class LinkLog:
@@ -80,32 +81,43 @@ class LinkLog:
             ]
 
     def add(
-        self, tx_start: NDArray[np.float64], sender: NDArray[np.int32],
-        frame_i: NDArray[np.intp], agent_i: NDArray[np.intp], code: NDArray[np.int64],
+        self, tx_start: NDArray[np.float64], sender: NDArray[np.int32], codes: NDArray[np.int8],
+        cells: NDArray[np.intp] | None = None,
     ) -> None:
-        """Count one block of frames, given as its cells other than BELOW_SENSITIVITY, and write closed windows.
+        """Count one block of frames and write the windows it closes.
 
         Parameters
         ----------
         tx_start, sender : shape (k,), of the block's frames.
-        frame_i, agent_i, code : shape (cells,): frame (row in the block), agent and outcome code of
-            every cell whose code is not BELOW_SENSITIVITY (the sender's own SENDER cell included).
+        codes : shape (k, n_agents), their outcome codes (checked).
+        cells : the flat indices into ``codes`` of its cells other than BELOW_SENSITIVITY,
+            if the caller has them (located here otherwise).
         """
         if not self.enabled or self._max_rows < 0 or not len(sender):
             return
         n = self._n
+        flat = codes.ravel()
+        if cells is None:
+            cells = np.flatnonzero(flat != _BELOW)
+        code = flat[cells]
+        for o in _UNCOUNTED:  # receiver busy, down or on another channel: no link in this frame
+            cells, code = cells[code != o], code[code != o]
+        frame_i = cells // n
+        key = sender.astype(np.int64)[frame_i] * n + (cells - frame_i * n)
+        delivered = code == _DELIVERED
         window = np.floor(tx_start / self._window_s).astype(np.int64)
-        heard = _HEARD_LUT[code]
-        own = code == _SENDER  # the sender's own cell: one frame sent
-        keep = heard | own
-        frame_i, agent_i, code = frame_i[keep], agent_i[keep], code[keep]
-        key = sender[frame_i].astype(np.int64) * n + agent_i
-        cell_window = window[frame_i]
-        for w in np.unique(cell_window).tolist():
-            at = cell_window == w
-            self._open.setdefault(w, _Window(n)).add(key[at], key[at & (code == 0)])
+        first, last = int(window.min()), int(window.max())
+        # windows from the block's frames, not its cells: at scale a block lies in one or two windows
+        if first == last:
+            groups = [(first, key, key[delivered])] if key.size else []
+        else:
+            cell_window = window[frame_i]
+            groups = [(w, key[at], key[at & delivered])
+                      for w in np.unique(window).tolist() if (at := cell_window == w).any()]
+        for w, heard, delivered_keys in groups:
+            self._open.setdefault(w, _Window(self._n)).add(heard, delivered_keys)
         # frames end in order and last at most milliseconds: a window two behind the oldest is complete
-        self.close(before=int(window.min()) - 1)
+        self.close(before=first - 1)
 
     def close(self, before: float = math.inf) -> None:
         """Close the windows with index below ``before`` and write their whole chunks; all rows by default."""

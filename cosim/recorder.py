@@ -29,7 +29,9 @@ from numpy.typing import NDArray
 
 import cosim
 from cosim import h5layout as h5
+from cosim.h5frames import FrameLog
 from cosim.h5layout import Variable
+from cosim.radio.outcomes import N_OUTCOMES
 
 __all__ = ["SCHEMA_VERSION", "Recorder", "Variable"]
 
@@ -100,7 +102,7 @@ class Recorder:
             self._file.attrs["status"] = "running"
             self._file.attrs["created_utc"] = h5.now_utc()
             self._init_samples()
-            self._frames = h5.FrameLog(self._file, self._agent_ids, store_outcome_matrix, flush_rows, links)
+            self._frames = FrameLog(self._file, self._agent_ids, store_outcome_matrix, flush_rows, links)
             self._events = h5.EventLog(self._file, self._agent_ids, flush_rows)
             # the chunk indexes grow with the data; only their last nodes are needed for appending
             h5.fix_metadata_cache(self._file, h5.MDC_BYTES_PER_GROWING_DATASET * h5.growing_datasets(self._file))
@@ -114,7 +116,8 @@ class Recorder:
     def _init_samples(self) -> None:
         f, rows = self._file, self._rows
         sizes = {"agent": self._n, "axis": len(AXES)}
-        row_bytes = [int(np.prod([sizes[d] for d in v.dims])) * np.dtype(v.dtype).itemsize for v in self._variables]
+        shapes = [tuple(sizes[d] for d in v.dims) for v in self._variables]
+        row_bytes = [int(np.prod(s)) * np.dtype(v.dtype).itemsize for v, s in zip(self._variables, shapes)]
         # h5py advice: chunks of 10 KiB..1 MiB; the buffer block is the natural chunk unless too big.
         chunk = max(1, min(rows, 2**20 // max(row_bytes, default=8)))
         self._time = h5.make_scale(f, "time", dtype="f8", units="s", unlimited=True, chunk=chunk)
@@ -122,21 +125,20 @@ class Recorder:
         scales = {"agent": h5.make_scale(f, "agent", h5.str_array(self._agent_ids))}
         scales["axis"] = h5.make_scale(f, "axis", h5.str_array(AXES))
         self._t_buf = np.empty(rows)
-        self._bufs: dict[str, NDArray[Any]] = {}
+        self._bufs, self._float_blocks = _row_buffers(self._variables, shapes, rows)
         self._dsets: dict[str, h5py.Dataset] = {}
         self._slots: list[tuple[str, NDArray[Any], tuple[int, ...], str]] = []
-        for v in self._variables:
-            shape = tuple(sizes[d] for d in v.dims)
+        for v, shape in zip(self._variables, shapes):
             dset = h5.make_var(f, v.name, [self._time, *(scales[d] for d in v.dims)], dtype=v.dtype, chunk=chunk)
             h5.set_attrs(dset, h5.variable_attrs(v))
             self._dsets[v.name] = dset
-            self._bufs[v.name] = np.empty((rows, *shape), dtype=v.dtype)
             # dtype kinds accepted without loss of meaning: no float into an integer variable
             kinds = "biuf" if np.dtype(v.dtype).kind == "f" else "biu"
             self._slots.append((v.name, self._bufs[v.name], shape, kinds))
         self._names = self._bufs.keys()
         self._ns = self._ns_written = 0  # rows in the buffer, rows in the file
         self._last_t = -np.inf
+        self._row_t: float | None = None  # time of the row handed out by next_row(), until committed
 
     def sample(self, t: float, values: Mapping[str, NDArray[Any]]) -> None:
         """Record one row of every variable at simulation time ``t`` (seconds).
@@ -148,12 +150,9 @@ class Recorder:
             value of an incompatible kind (float into an integer variable),
             or if ``t`` is smaller than the previous sample time.
         """
-        self._check_open()
-        if not t >= self._last_t:
-            raise ValueError(f"sample time must be non-decreasing, got t={t!r} after t={self._last_t!r}")
+        i = self._start_row(t)
         if values.keys() != self._names:
             self._bad_names(values)
-        rows = []
         for name, buf, shape, kinds in self._slots:
             arr = values[name]
             if type(arr) is not np.ndarray:
@@ -161,16 +160,49 @@ class Recorder:
             if arr.shape != shape or arr.dtype.kind not in kinds:
                 expected = f"shape {shape} of {buf.dtype}"
                 raise ValueError(f"variable {name!r}: expected {expected}, got shape {arr.shape} of {arr.dtype}")
-            rows.append(arr)
-        i = self._ns
-        for (_, buf, _, _), arr in zip(self._slots, rows):
             buf[i] = arr
+        self.commit_row()
+
+    def next_row(self, t: float) -> dict[str, NDArray[Any]]:
+        """Views of the buffer row that :meth:`commit_row` records at ``t``, one per variable.
+
+        The fast path for a model that writes its state in place (``np.copyto``)
+        instead of handing :meth:`sample` a dict of copies: nothing is checked
+        but ``t``, so every view must be filled. Valid until the next call; a
+        row never committed is overwritten by the next one.
+
+        Raises
+        ------
+        ValueError
+            If ``t`` is smaller than the previous sample time.
+        """
+        i = self._start_row(t)
+        return {name: buf[i] for name, buf in self._bufs.items()}
+
+    def row_is_finite(self) -> bool:
+        """Whether every float of the row handed out by :meth:`next_row` is finite (one test per float dtype)."""
+        i = self._ns
+        return all(bool(np.isfinite(block[i]).all()) for block in self._float_blocks)
+
+    def commit_row(self) -> None:
+        """Record the row handed out by :meth:`next_row` (or filled by :meth:`sample`)."""
+        t = self._row_t
+        if t is None:
+            raise RuntimeError("commit_row() without a row handed out by next_row()")
+        i = self._ns
         self._t_buf[i] = t
-        self._last_t = t
+        self._last_t, self._row_t = t, None
         self._ns = i + 1
         if self._ns == self._rows:
             self._flush_samples()
             self._file.flush()
+
+    def _start_row(self, t: float) -> int:
+        self._check_open()
+        if not t >= self._last_t:
+            raise ValueError(f"sample time must be non-decreasing, got t={t!r} after t={self._last_t!r}")
+        self._row_t = t
+        return self._ns
 
     def _bad_names(self, values: Mapping[str, Any]) -> None:
         missing = sorted(set(self._names) - set(values))
@@ -224,6 +256,37 @@ class Recorder:
             fl.flush()
             self._file.flush()
 
+    def frames(
+        self, tx_start: NDArray[np.float64], tx_end: NDArray[np.float64], sender: NDArray[np.integer],
+        payload_bytes: NDArray[np.integer], outcomes: NDArray[np.integer],
+    ) -> None:
+        """Log ``k`` frames at once, in the order given: :meth:`frame` for each row, validated as a block.
+
+        Parameters
+        ----------
+        tx_start, tx_end : shape (k,), seconds.
+        sender, payload_bytes : shape (k,), integer arrays.
+        outcomes : shape (k, n_agents), integer :class:`Outcome` codes (checked when written, as in :meth:`frame`).
+
+        Raises
+        ------
+        ValueError
+            As :meth:`frame`, for the first bad frame (none of the block is logged), or if the
+            arrays' shapes disagree.
+        """
+        if len(sender) == 1:  # the per-event path: scalar checks are cheaper than array ones
+            self.frame(tx_start[0], tx_end[0], sender[0], payload_bytes[0], outcomes[0])
+            return
+        self._check_open()
+        fl = self._frames
+        fl.check_block(tx_start, tx_end, sender, payload_bytes, outcomes)
+        j, k = 0, len(sender)
+        while j < k:  # a block may straddle the buffer's end: fill, write, go on
+            j = fl.put(tx_start, tx_end, sender, payload_bytes, outcomes, j)
+            if fl.k == self._rows:
+                fl.flush()
+                self._file.flush()
+
     def event(self, t: float, agent: int, kind: str, detail: str = "") -> None:
         """Log a scenario or firmware event; ``agent=-1`` for swarm-wide events.
 
@@ -251,8 +314,8 @@ class Recorder:
     def outcome_totals(self) -> NDArray[np.int64]:
         """Receptions per :class:`~cosim.radio.outcomes.Outcome` code so far, shape (7,), all agents."""
         fl = self._frames
-        buffered = np.bincount(fl.codes[: fl.k].ravel().astype(np.int64), minlength=h5.N_OUTCOMES)
-        return fl.totals.sum(axis=0) + buffered[: h5.N_OUTCOMES]
+        buffered = np.bincount(fl.codes[: fl.k].ravel().astype(np.int64), minlength=N_OUTCOMES)
+        return fl.totals.sum(axis=0) + buffered[: N_OUTCOMES]
 
     @property
     def n_events(self) -> int:
@@ -376,3 +439,26 @@ def _root_attrs(attrs: Mapping[str, Any], allow_schema: bool = True) -> dict[str
     out.setdefault("cosim_version", cosim.__version__)
     return out
 
+
+
+def _row_buffers(
+    variables: Sequence[Variable], shapes: Sequence[tuple[int, ...]], rows: int
+) -> tuple[dict[str, NDArray[Any]], list[NDArray[Any]]]:
+    """Per-variable buffers, shape (rows, *shape), each a view of its columns in one block per dtype.
+
+    With one block per dtype, one row of every float variable is one
+    contiguous array: a sample's finiteness is one ``np.isfinite`` call.
+    Returns the buffers by name and the float blocks.
+    """
+    widths: dict[np.dtype[Any], int] = {}
+    offsets = []
+    for v, shape in zip(variables, shapes):
+        dtype = np.dtype(v.dtype)
+        offsets.append(widths.get(dtype, 0))
+        widths[dtype] = offsets[-1] + int(np.prod(shape))
+    blocks = {dtype: np.empty((rows, width), dtype=dtype) for dtype, width in widths.items()}
+    bufs = {}
+    for v, shape, offset in zip(variables, shapes, offsets):
+        columns = blocks[np.dtype(v.dtype)][:, offset : offset + int(np.prod(shape))]
+        bufs[v.name] = columns.reshape((rows, *shape))  # a view: the columns are contiguous within a row
+    return bufs, [b for dtype, b in blocks.items() if dtype.kind == "f"]

@@ -7,11 +7,12 @@ check that nothing NaN is written) is one small module.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from cosim.radio.medium import Frame
+from cosim.radio.base import FrameBlock
 from cosim.recorder import Recorder, Variable
 from cosim.state import STATUS_MEANINGS, Status
 
@@ -36,19 +37,32 @@ class NumericalError(ArithmeticError):
 
 
 def sample(world: World, t: float) -> dict[str, np.ndarray]:
-    """The recorded state at ``t``: one array (copy) per variable of ``world.variables()``."""
-    s = world.state
-    values = {
-        "position": s.position.copy(), "velocity": s.velocity.copy(), "setpoint": world.command.copy(),
-        "phase": world.firmware.theta(t), "hidden_phase": world.firmware.psi(t), "status": s.status.copy(),
-    }
-    for part in world.recorded_parts():
-        values.update(part.record())
+    """The recorded state at ``t``: one new array per variable of ``world.variables()``."""
+    sizes = {"agent": len(world.ids), "axis": 3}
+    values = {v.name: np.empty(tuple(sizes[d] for d in v.dims), dtype=v.dtype) for v in world.variables()}
+    fill(world, world.recorded_parts(), t, values)
     check_finite(world.ids, t, values)
     return values
 
 
-def check_finite(ids: list[str], t: float, values: dict[str, np.ndarray]) -> None:
+def fill(world: World, parts: Sequence[Any], t: float, row: Mapping[str, np.ndarray]) -> None:
+    """Write the state at ``t`` into ``row``'s arrays in place, one per recorded variable.
+
+    ``parts`` are ``world.recorded_parts()`` (their ``record()`` dicts are new arrays, copied in).
+    """
+    s = world.state
+    np.copyto(row["position"], s.position)
+    np.copyto(row["velocity"], s.velocity)
+    np.copyto(row["setpoint"], world.command)
+    np.copyto(row["phase"], world.firmware.theta(t))
+    np.copyto(row["hidden_phase"], world.firmware.psi(t))
+    np.copyto(row["status"], s.status)
+    for part in parts:
+        for name, values in part.record().items():
+            np.copyto(row[name], values)
+
+
+def check_finite(ids: list[str], t: float, values: Mapping[str, np.ndarray]) -> None:
     """Stop the run, instead of recording garbage, if any sampled value is NaN or infinite."""
     for name, array in values.items():
         if array.dtype.kind == "f" and not np.isfinite(array).all():
@@ -58,10 +72,23 @@ def check_finite(ids: list[str], t: float, values: dict[str, np.ndarray]) -> Non
 
 
 def attach_recorder(world: World, recorder: Recorder) -> None:
-    """Record samples at ``record.sample_rate_hz``, every frame and every scenario event."""
-    def on_frame(frame: Frame, outcomes: np.ndarray) -> None:
-        recorder.frame(frame.t_start, frame.t_end, frame.sender, len(frame.payload), outcomes)
+    """Record samples at ``record.sample_rate_hz``, every frame and every scenario event.
 
-    world.medium.subscribe(on_frame)
-    world.add_sampler(world.cfg.record.sample_rate_hz, recorder.sample)
+    Samples are written in place into the recorder's next row (:meth:`Recorder.next_row`) and
+    checked with one finiteness test per row; frames arrive in blocks (``subscribe_block``).
+    """
+    parts = world.recorded_parts()
+
+    def record_sample(t: float) -> None:
+        row = recorder.next_row(t)
+        fill(world, parts, t, row)
+        if not recorder.row_is_finite():
+            check_finite(world.ids, t, row)  # raises, naming the variable and the agent
+        recorder.commit_row()
+
+    def on_block(block: FrameBlock) -> None:
+        recorder.frames(block.t_start, block.t_end, block.sender, block.payload_bytes, block.outcomes)
+
+    world.medium.subscribe_block(on_block)
+    world.call_every(1.0 / world.cfg.record.sample_rate_hz, record_sample)
     world.add_event_sink(recorder.event)

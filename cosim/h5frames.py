@@ -1,0 +1,218 @@
+"""The ``radio`` group of a result file: one row per frame, outcome counts, the matrix and the link table.
+
+:class:`FrameLog` buffers frames (one at a time or in blocks), validates them,
+and appends a block at a time; it is used only by
+:class:`cosim.recorder.Recorder`. The generic layout helpers are in
+:mod:`cosim.h5layout`, the link table in :mod:`cosim.h5links`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import h5py
+import numpy as np
+from numpy.typing import NDArray
+
+from cosim.h5layout import COUNTED, MAX_PAYLOAD, LinkSpec, append, make_scale, make_var, set_attrs, str_array, var_maker
+from cosim.h5links import LinkLog
+from cosim.radio.outcomes import FLAG_MEANINGS, N_OUTCOMES, Outcome
+
+_BELOW = int(Outcome.BELOW_SENSITIVITY)
+
+
+class FrameLog:
+    """Buffers and datasets of the ``radio`` group, one row per frame.
+
+    Outcome codes are counted per block, not per frame (:func:`count_outcomes`),
+    which keeps :meth:`cosim.recorder.Recorder.frame` down to a few buffer
+    assignments and the block cost proportional to the receptions in range.
+    """
+
+    def __init__(
+        self, f: h5py.File, agent_ids: tuple[str, ...], store_matrix: bool, rows: int, links: LinkSpec
+    ) -> None:
+        g = f.create_group("radio", track_order=True)
+        n = len(agent_ids)
+        g.attrs["outcome_matrix"] = "full" if store_matrix else "omitted"
+        self.frame = make_scale(g, "frame", dtype="i8", unlimited=True, chunk=rows)
+        self.frame.attrs["long_name"] = "frame index, in order of logging (transmission end)"
+        agent = make_scale(g, "agent", str_array(agent_ids))
+        # the scale cannot be called "outcome": that name is the matrix's
+        code = make_scale(g, "outcome_code", str_array([o.name.lower() for o in Outcome]))
+        code.attrs["long_name"] = "outcome; label i stands for Outcome code i"
+        self.row_shape = (n,)
+        self.rows = rows
+        self.k = self.written = 0
+        self.start, self.end = np.empty(rows), np.empty(rows)
+        self.sender = np.empty(rows, dtype="i4")
+        self.payload = np.empty(rows, dtype="i2")
+        self.codes = np.empty((rows, n), dtype="i1")
+        self.totals = np.zeros((n, N_OUTCOMES), dtype="i8")
+        self.dsets = _frame_vars(g, self.frame, rows)
+        self.matrix = _outcome_matrix(g, self.frame, agent, rows) if store_matrix else None
+        self.totals_dset = g.create_dataset("agent_outcome_counts", data=self.totals)
+        self.totals_dset.dims[0].attach_scale(agent)
+        self.totals_dset.dims[1].attach_scale(code)
+        long_name = "frames per receiving agent and outcome (written when the run ends)"
+        set_attrs(self.totals_dset, {"units": "1", "long_name": long_name})
+        self.links = LinkLog(g, n, links.window_s, links.max_rows)
+
+    def bad_frame(self, tx_start: Any, tx_end: Any, sender: Any, payload_bytes: Any) -> None:
+        """Raise the ValueError for a frame whose scalars are out of range."""
+        tx_start, tx_end, sender, payload_bytes = (_py(x) for x in (tx_start, tx_end, sender, payload_bytes))
+        raise ValueError(
+            f"bad frame: need tx_start <= tx_end, 0 <= sender < {self.row_shape[0]}, "
+            f"0 <= payload_bytes <= {MAX_PAYLOAD}; got tx_start={tx_start!r}, tx_end={tx_end!r}, "
+            f"sender={sender!r}, payload_bytes={payload_bytes!r}"
+        )
+
+    def bad_outcomes(self, outcomes: NDArray[Any], shape: tuple[int, ...] | None = None) -> None:
+        """Raise the ValueError for outcomes of the wrong shape (``row_shape`` by default) or dtype."""
+        shape = self.row_shape if shape is None else shape
+        raise ValueError(
+            f"outcomes must have shape {shape} and an integer dtype, got {outcomes.shape} {outcomes.dtype}"
+        )
+
+    def check_block(
+        self, tx_start: NDArray[np.float64], tx_end: NDArray[np.float64], sender: NDArray[np.integer],
+        payload_bytes: NDArray[np.integer], outcomes: NDArray[np.integer],
+    ) -> None:
+        """Validate ``k`` frames at once; raise what :meth:`bad_frame` / :meth:`bad_outcomes` raise for the first bad one."""
+        k = len(sender)
+        columns = (tx_start, tx_end, sender, payload_bytes)
+        if any(np.shape(c) != (k,) for c in columns):
+            shapes = [np.shape(c) for c in columns]
+            raise ValueError(f"tx_start, tx_end, sender, payload_bytes must all have shape ({k},), got {shapes}")
+        if np.asarray(sender).dtype.kind not in "iu" or np.asarray(payload_bytes).dtype.kind not in "iu":
+            raise ValueError(f"sender and payload_bytes must be integer arrays, got {sender.dtype}, {payload_bytes.dtype}")
+        good = (tx_end >= tx_start) & (sender >= 0) & (sender < self.row_shape[0])
+        good &= (payload_bytes >= 0) & (payload_bytes <= MAX_PAYLOAD)
+        if not good.all():
+            r = int(np.argmin(good))
+            self.bad_frame(tx_start[r], tx_end[r], sender[r], payload_bytes[r])
+        if outcomes.shape != (k, *self.row_shape) or outcomes.dtype.kind not in "iu":
+            self.bad_outcomes(outcomes, (k, *self.row_shape))
+
+    def put(
+        self, tx_start: NDArray[np.float64], tx_end: NDArray[np.float64], sender: NDArray[np.integer],
+        payload_bytes: NDArray[np.integer], outcomes: NDArray[np.integer], j: int,
+    ) -> int:
+        """Buffer checked frames ``j, j + 1, ...`` until the block or the buffer ends; return the next ``j``."""
+        i = self.k
+        m = min(len(sender) - j, self.rows - i)
+        rows, frames = slice(i, i + m), slice(j, j + m)
+        self.start[rows] = tx_start[frames]
+        self.end[rows] = tx_end[frames]
+        self.sender[rows] = sender[frames]
+        self.payload[rows] = payload_bytes[frames]
+        self.codes[rows] = outcomes[frames]
+        self.k = i + m
+        return j + m
+
+    def flush(self) -> None:
+        """Count and append the buffered frames."""
+        k, n0 = self.k, self.written
+        if k == 0:
+            return
+        codes = self.codes[:k]
+        self._check_codes(codes, n0)
+        per_frame, per_agent, cells = count_outcomes(codes)
+        self.totals += per_agent
+        blocks: list[tuple[h5py.Dataset, NDArray[Any]]] = [
+            (self.frame, np.arange(n0, n0 + k)),
+            (self.dsets["tx_start"], self.start[:k]),
+            (self.dsets["tx_end"], self.end[:k]),
+            (self.dsets["sender"], self.sender[:k]),
+            (self.dsets["payload_bytes"], self.payload[:k]),
+        ]
+        blocks += [(self.dsets[_count_name(o)], per_frame[:, int(o)]) for o in COUNTED]
+        if self.matrix is not None:
+            blocks.append((self.matrix, codes))
+        append(blocks, n0)
+        self.links.add(self.start[:k], self.sender[:k], codes, cells)
+        self.written, self.k = n0 + k, 0
+
+    @staticmethod
+    def _check_codes(codes: NDArray[np.int8], n0: int) -> None:
+        if codes.min() >= 0 and codes.max() < N_OUTCOMES:
+            return
+        bad = int(np.argmax(((codes < 0) | (codes >= N_OUTCOMES)).any(axis=1)))
+        raise ValueError(f"frame {n0 + bad}: outcome codes must be 0..{N_OUTCOMES - 1}, got {codes[bad].tolist()}")
+
+    def write_totals(self) -> None:
+        """At the end of the run: store the per-agent totals and every link window still open."""
+        self.totals_dset[...] = self.totals
+        self.links.close()
+
+
+def count_outcomes(
+    codes: NDArray[np.int8], dense_fraction: float = 0.25
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.intp] | None]:
+    """Frames per outcome and agents per outcome of a block of codes, shape (k, n_agents).
+
+    Returns ``(per_frame, per_agent, cells)``, shapes (k, N_OUTCOMES) and
+    (n_agents, N_OUTCOMES), and the flat indices of the cells other than
+    BELOW_SENSITIVITY if they were located (None otherwise). When at most
+    ``dense_fraction`` of the cells are heard at all (a range-limited swarm:
+    nearly every cell is BELOW_SENSITIVITY), only those cells are located and
+    counted with ``np.bincount``, and BELOW_SENSITIVITY is what remains;
+    otherwise (one collision domain) each code present is compared and summed
+    over the whole block, which is cheaper per cell.
+    """
+    k, n = codes.shape
+    flat = codes.ravel()
+    heard = flat != _BELOW
+    if np.count_nonzero(heard) > dense_fraction * flat.size:
+        per_frame = np.zeros((k, N_OUTCOMES), dtype=np.int64)
+        per_agent = np.zeros((n, N_OUTCOMES), dtype=np.int64)
+        for o in range(N_OUTCOMES):
+            equal = codes == o
+            if equal.any():
+                per_frame[:, o] = equal.sum(axis=1)
+                per_agent[:, o] = equal.sum(axis=0)
+        return per_frame, per_agent, None
+    cells = np.flatnonzero(heard)
+    code = flat[cells]
+    frame_i = cells // n
+    agent_i = cells - frame_i * n
+    per_frame = np.bincount(frame_i * N_OUTCOMES + code, minlength=k * N_OUTCOMES).reshape(k, N_OUTCOMES)
+    per_frame[:, _BELOW] = n - per_frame.sum(axis=1)
+    per_agent = np.bincount(agent_i * N_OUTCOMES + code, minlength=n * N_OUTCOMES).reshape(n, N_OUTCOMES)
+    per_agent[:, _BELOW] = k - per_agent.sum(axis=1)
+    return per_frame, per_agent, cells
+
+
+def _py(x: Any) -> Any:
+    """A NumPy scalar as the Python scalar it holds (so messages read the same whatever the caller passed)."""
+    return x.item() if isinstance(x, np.generic) else x
+
+
+def _count_name(outcome: Outcome) -> str:
+    return f"n_{outcome.name.lower()}"
+
+
+def _frame_vars(g: h5py.Group, frame: h5py.Dataset, rows: int) -> dict[str, h5py.Dataset]:
+    var = var_maker(g, frame, rows)
+    dsets = {
+        "tx_start": var("tx_start", "f8", "s", "transmission start"),
+        "tx_end": var("tx_end", "f8", "s", "transmission end"),
+        "sender": var("sender", "i4", None, "sending agent, as an index into agent", index_of="agent"),
+        "payload_bytes": var("payload_bytes", "i2", "bytes", "payload length"),
+    }
+    for o in COUNTED:
+        name = _count_name(o)
+        dsets[name] = var(name, "i4", "1", f"number of agents with outcome {o.name.lower()}")
+    return dsets
+
+
+def _outcome_matrix(g: h5py.Group, frame: h5py.Dataset, agent: h5py.Dataset, rows: int) -> h5py.Dataset:
+    chunk = max(1, min(rows, 2**20 // agent.shape[0]))
+    matrix = make_var(g, "outcome", [frame, agent], dtype="i1", chunk=chunk)
+    attrs = {
+        "long_name": "outcome of the frame at each agent",
+        "flag_values": np.arange(N_OUTCOMES, dtype="i1"),
+        "flag_meanings": FLAG_MEANINGS,
+    }
+    set_attrs(matrix, attrs)
+    return matrix
