@@ -7,9 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from cosim.config.flight import ControllerConfig, DisturbanceConfig, QuadrotorConfig
+from cosim.config.flight import ControllerConfig, DisturbanceConfig, PowerDistribution, QuadrotorConfig
 from cosim.config.models import DynamicsConfig, DynamicsKind, FailMode
-from cosim.dynamics.controller import Gains, Watchdog, controller_tick, velocity_loop, watchdog_phase
+from cosim.dynamics.controller import (
+    Gains, TickMaps, Watchdog, controller_tick, distribute, saturated_commands, velocity_loop, watchdog_phase,
+)
+from cosim.dynamics.rigid_body import plant_tick_matrix
 from cosim.dynamics.quadrotor import QuadrotorDynamics
 from cosim.dynamics.rigid_body import LAYOUT, Airframe, euler_zyx
 from cosim.estimation.truth import TruthEstimator
@@ -34,6 +37,10 @@ def test_defaults_are_the_firmware_gains_converted_to_si() -> None:
     np.testing.assert_allclose(c.rate_kp_n_m_s, [250 * roll_pitch, 250 * roll_pitch, 120 * yaw], rtol=1e-5)
     np.testing.assert_allclose(c.rate_ki_n_m, [500 * roll_pitch, 500 * roll_pitch, 16.7 * yaw], rtol=1e-5)
     np.testing.assert_allclose(c.rate_kd_n_m_s2, [2.5 * roll_pitch, 2.5 * roll_pitch, 0.0], rtol=1e-5)
+    int16 = 32767 * math.pi / 180.0  # saturateSignedInt16 on each rate-loop output, in the same units
+    np.testing.assert_allclose(c.rate_output_limit_n_m, [int16 * roll_pitch, int16 * roll_pitch, int16 * yaw],
+                               rtol=1e-5)
+    assert c.power_distribution == PowerDistribution.CAP
     assert c.velocity_xy_kp_rad_s_per_m == pytest.approx(math.radians(25), rel=1e-5)
     assert c.velocity_xy_ki_rad_per_m == pytest.approx(math.radians(1), rel=1e-5)
     assert c.velocity_z_kp_n_s_per_m == pytest.approx(25 * 1000 * 4 * slope, rel=1e-5)
@@ -58,7 +65,7 @@ def test_tick_matrices_equal_the_textbook_pid() -> None:
     af = Airframe.from_config(QuadrotorConfig(), 9.81)
     g = Gains.from_config(ControllerConfig(), af, 0.01)
     h = 0.002
-    A, K = controller_tick(LAYOUT, g, af.mixer, h)
+    A, P = controller_tick(LAYOUT, g, h)
     z = np.random.default_rng(3).normal(size=(4, LAYOUT.width)) * 0.1
     L = LAYOUT
     e, e_prev, omega = z[:, L.e], z[:, L.e_prev], z[:, L.omega]
@@ -67,13 +74,39 @@ def test_tick_matrices_equal_the_textbook_pid() -> None:
     r = omega_sp - omega
     i_rate = z[:, L.i_rate] + h * r
     tau = g.rate_kp * r + g.rate_ki * i_rate + g.rate_kd * (r - z[:, L.rate_err_prev]) / h
-    f_cmd = np.concatenate((z[:, L.thrust_sp], tau), axis=1) @ af.mixer.T
-    np.testing.assert_allclose(z @ K, f_cmd, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(z @ P, np.concatenate((z[:, L.thrust_sp], tau), axis=1), rtol=1e-12, atol=1e-15)
     new = z @ A
     np.testing.assert_allclose(new[:, L.i_att], i_att, rtol=1e-12)
     np.testing.assert_allclose(new[:, L.i_rate], i_rate, rtol=1e-12)
     np.testing.assert_allclose(new[:, L.e_prev], e, rtol=1e-12)
     np.testing.assert_allclose(new[:, L.rate_err_prev], r, rtol=1e-12)
+
+
+def test_cap_keeps_the_motor_differences_and_clamp_does_not() -> None:
+    """powerDistributionCap lowers all four by the excess (torques kept); clamping cuts the high motor alone."""
+    f = np.array([[0.20, 0.10, 0.05, -0.02], [0.05, 0.06, 0.07, 0.08]])
+    capped = distribute(f, 0.16, True, np.empty((2, 4)))
+    np.testing.assert_allclose(capped[0], [0.16, 0.06, 0.01, 0.0])  # excess 0.04 off each, then raised to 0
+    np.testing.assert_array_equal(capped[1], f[1])  # nothing to fit
+    clamped = distribute(f, 0.16, False, np.empty((2, 4)))
+    np.testing.assert_allclose(clamped[0], [0.16, 0.10, 0.05, 0.0])
+    off = distribute(f, np.array([[0.16], [0.0]]), True, np.empty((2, 4)))
+    np.testing.assert_array_equal(off[1], 0.0)  # motors off: a limit of 0 stops every motor
+    np.testing.assert_allclose(off[0], capped[0])
+
+
+def test_rate_outputs_saturate_before_the_mixer() -> None:
+    """A D-term kick asks for more torque than the int16 range: the motors get the limited torque."""
+    af = Airframe.from_config(QuadrotorConfig(), 9.81)
+    cfg = ControllerConfig()
+    g = Gains.from_config(cfg, af, 0.01)
+    maps = TickMaps.build(plant_tick_matrix(LAYOUT, af, 0.002), LAYOUT, g, af.mixer, 0.002, 5, cfg)
+    limit = np.array(cfg.rate_output_limit_n_m)
+    demand = np.array([[0.3, 3.0 * limit[0], -0.5 * limit[1], -0.05 * limit[2]]])
+    f = saturated_commands(demand.copy(), maps, af.f_max, np.empty((1, 4)))
+    torques = (af.allocation @ f[0])[1:]
+    np.testing.assert_allclose(torques, [limit[0], -0.5 * limit[1], -0.05 * limit[2]], rtol=1e-9)
+    assert f.min() > 0.0 and f.max() < af.f_max  # the limited torques fit: nothing else saturates
 
 
 def test_mixer_inverts_the_allocation_and_matches_the_firmware_signs() -> None:

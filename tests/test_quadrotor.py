@@ -10,7 +10,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from cosim.config import load_config
-from cosim.config.flight import DisturbanceConfig, QuadrotorConfig
+from cosim.config.flight import ControllerConfig, DisturbanceConfig, PowerDistribution, QuadrotorConfig
 from cosim.config.models import DynamicsConfig, DynamicsKind, FailMode
 from cosim.dynamics import quadrotor_kernel
 from cosim.dynamics.controller import Gains, velocity_loop
@@ -65,9 +65,11 @@ def test_hover_thrust_equals_weight() -> None:
 
 
 @pytest.mark.skipif(not quadrotor_kernel.AVAILABLE, reason="numba is not installed")
-def test_compiled_step_equals_the_numpy_path() -> None:
+@pytest.mark.parametrize("distribution", list(PowerDistribution))
+def test_compiled_step_equals_the_numpy_path(distribution: PowerDistribution) -> None:
     """Gusts, motor noise, downwash from a drone above and saturating manoeuvres: both paths agree."""
-    cfg = DynamicsConfig(model=DynamicsKind.QUADROTOR)  # default disturbances
+    cfg = DynamicsConfig(model=DynamicsKind.QUADROTOR,  # default disturbances
+                         controller=ControllerConfig(power_distribution=distribution))
     runs = []
     for compiled in (False, True):
         dyn, state, crashes = _swarm([[0.0, 0.0, 1.0], [0.05, 0.0, 1.3], [1.0, 1.0, 1.0]], cfg, compiled=compiled)
@@ -207,6 +209,7 @@ def _reference(cfg: DynamicsConfig, command: Command, yaw_sp: float, y0: FloatAr
     af = Airframe.from_config(cfg.quadrotor, cfg.gravity_m_s2)
     g = Gains.from_config(cfg.controller, af, cfg.step_s)
     h = 1.0 / cfg.controller.attitude_rate_hz
+    limit = np.array(cfg.controller.rate_output_limit_n_m)
     y = y0.copy()
     pid = np.zeros((1, 6))
     pid[0, 5] = (4 * af.hover_thrust_per_motor - g.thrust_base) / g.velocity_ki_z
@@ -222,7 +225,10 @@ def _reference(cfg: DynamicsConfig, command: Command, yaw_sp: float, y0: FloatAr
             i_rate = i_rate + h * r
             tau = g.rate_kp * r + g.rate_ki * i_rate + g.rate_kd * (r - r_prev) / h
             e_prev, r_prev = e, r
-            f_c = np.clip(af.mixer @ np.concatenate(([sp[2]], tau)), 0.0, af.f_max)
+            # the firmware's saturations: each torque to its int16 range, then powerDistributionCap
+            tau = np.clip(tau, -limit, limit)
+            f = af.mixer @ np.concatenate(([sp[2]], tau))
+            f_c = np.maximum(f - max(f.max() - af.f_max, 0.0), 0.0)
             y = solve_ivp(_plant(af, f_c), (0.0, h), y, method="DOP853", rtol=1e-10, atol=1e-12).y[:, -1]
         y[6:10] /= np.linalg.norm(y[6:10])
         i_att = np.clip(i_att, g.integrator_low[:3], g.integrator_high[:3])

@@ -16,11 +16,12 @@ and, for gains, with its slope at the firmware's hover thrust base PWM 36000,
 from __future__ import annotations
 
 import math
+from enum import StrEnum
 from typing import Annotated
 
 from pydantic import Field, model_validator
 
-from cosim.config.base import Cfg, NonNegFloat, PositiveFloat, Vec3
+from cosim.config.base import Cfg, Lax, NonNegFloat, PositiveFloat, Vec3
 
 PositiveVec3 = Annotated[list[Annotated[float, Field(gt=0)]], Field(min_length=3, max_length=3)]
 NonNegVec3 = Annotated[list[Annotated[float, Field(ge=0)]], Field(min_length=3, max_length=3)]
@@ -87,6 +88,19 @@ class QuadrotorConfig(Cfg):
         return self.arm_m + self.prop_radius_m
 
 
+class PowerDistribution(StrEnum):
+    """How the firmware fits four motor commands into [0, full thrust] (``power_distribution_quadrotor.c``)."""
+
+    CAP = "cap"
+    """``powerDistributionCap``: when a motor is asked for more than full thrust, all four are
+    lowered by the excess, so their differences (the torques) survive; then each is raised to
+    at least 0 (idle thrust). The firmware's since PR #1147 (merged November 2022: "prioritize
+    attitude over altitude to reduce the risk of flipping"), so every 2023 release's."""
+    CLAMP = "clamp"
+    """Each motor clamped to [0, full thrust] on its own (``limitThrust`` in the earlier
+    ``power_distribution_stock.c``): a saturated motor loses torque authority."""
+
+
 class ControllerConfig(Cfg):
     """The firmware's cascaded PID (``controller_pid.c``), in SI units.
 
@@ -106,7 +120,10 @@ class ControllerConfig(Cfg):
       Kp [2.39148e-3, 2.39148e-3, 4.20992e-4] N m s/rad,
       Ki [4.78297e-3, 4.78297e-3, 5.85880e-5] N m/rad, Kd [2.39148e-5, 2.39148e-5, 0] N m s^2/rad;
     - integrator limits: attitude 20, 20, 360 deg s, rate 33.3, 33.3, 166.7 deg
-      (``PID_*_INTEGRATION_LIMIT``); tilt limit 20 deg. In velocity mode the firmware does not
+      (``PID_*_INTEGRATION_LIMIT``); tilt limit 20 deg;
+    - rate-loop outputs: each saturated to +-32767 PWM (``saturateSignedInt16`` in
+      ``attitude_pid_controller.c``) before the mixer, i.e. torques of
+      [5.47068e-3, 5.47068e-3, 2.00635e-3] N m. In velocity mode the firmware does not
       limit the setpoint (its 1 m/s limits apply to the position loop's output), nor is it here.
 
     Attributes
@@ -116,6 +133,9 @@ class ControllerConfig(Cfg):
     watchdog_level_s, watchdog_cutoff_s : without fresh setpoints the firmware levels the drone
         (keeping its last climb rate) after 0.5 s and cuts the motors after 2 s
         (``COMMANDER_WDT_TIMEOUT_STABILIZE`` / ``_SHUTDOWN``).
+    rate_output_limit_n_m : limits of the roll, pitch, yaw torques the rate loop asks for.
+    power_distribution : how motor commands beyond [0, full thrust] are fitted
+        (:class:`PowerDistribution`; default the 2023 firmware's ``cap``).
     """
 
     attitude_rate_hz: PositiveFloat = 500.0
@@ -134,6 +154,8 @@ class ControllerConfig(Cfg):
     rate_ki_n_m: NonNegVec3 = [4.78297e-3, 4.78297e-3, 5.85880e-5]
     rate_kd_n_m_s2: NonNegVec3 = [2.39148e-5, 2.39148e-5, 0.0]
     rate_i_limit_rad: NonNegVec3 = [math.radians(33.3), math.radians(33.3), math.radians(166.7)]
+    rate_output_limit_n_m: PositiveVec3 = [5.47068e-3, 5.47068e-3, 2.00635e-3]
+    power_distribution: Lax[PowerDistribution] = PowerDistribution.CAP
     watchdog_level_s: PositiveFloat = 0.5
     watchdog_cutoff_s: PositiveFloat = 2.0
 

@@ -7,8 +7,11 @@ with the gains converted to SI (:class:`cosim.config.flight.ControllerConfig`).
 The velocity loop runs on the drones' estimates and gives a tilt and a collective
 thrust setpoint. The 500 Hz loops are linear between saturations, so one tick of
 them is a matrix on the fast state (:func:`controller_tick`), written out from the
-textbook PID equations; only the motor saturation is applied between ticks. The
-firmware clamps its PID integrators every tick; here they are clamped once per step.
+textbook PID equations; only the saturations are applied between ticks, in the
+firmware's order: each rate-loop output (torque) to its int16 range, then the mixer,
+then the power distribution's fit of the four motor commands into [0, full thrust]
+(:func:`distribute`). The firmware clamps its PID integrators every tick; here they
+are clamped once per step.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from enum import IntEnum
 import numpy as np
 from numpy.typing import NDArray
 
-from cosim.config.flight import ControllerConfig
+from cosim.config.flight import ControllerConfig, PowerDistribution
 from cosim.dynamics.rigid_body import Airframe, FastState, select
 from cosim.state import FloatArray
 
@@ -143,7 +146,7 @@ def wrap_yaw_error(yaw_sp_plus_pi: FloatArray, yaw: FloatArray, out: FloatArray)
     return out
 
 
-def controller_tick(layout: FastState, gains: Gains, mixer: FloatArray, h: float) -> tuple[FloatArray, FloatArray]:
+def controller_tick(layout: FastState, gains: Gains, h: float) -> tuple[FloatArray, FloatArray]:
     """One 500 Hz tick of the attitude and rate PIDs and the mixer, as matrices on the fast state.
 
     With the firmware's PID form (integrate, then ``Kp e + Ki int e + Kd (e - e_prev) / h``)::
@@ -153,7 +156,7 @@ def controller_tick(layout: FastState, gains: Gains, mixer: FloatArray, h: float
         r = omega_sp - omega
         i_rate' = i_rate + h r
         tau = Kp_r r + Ki_r i_rate' + Kd_r (r - rate_err_prev) / h
-        f_cmd = mixer (thrust_sp, tau)
+        f_cmd = mixer (thrust_sp, tau)   (when nothing saturates)
 
     Every quantity is a linear map of the fast state ``z`` (a (width, k) matrix here).
 
@@ -161,7 +164,8 @@ def controller_tick(layout: FastState, gains: Gains, mixer: FloatArray, h: float
     -------
     A : (width, width) with ``z @ A`` giving the new i_att, e_prev, i_rate, rate_err_prev
         (zero elsewhere: the plant fills the other columns).
-    K : (width, 4) with ``z @ K`` the motor commands before saturation, N.
+    P : (width, 4) with ``z @ P`` the collective thrust setpoint (N) and the rate loop's
+        torques (N m) before saturation: ``(z @ P) @ mixer.T`` are the motor commands.
     """
     def sel(block: slice) -> FloatArray:
         return select(layout, block)
@@ -172,13 +176,13 @@ def controller_tick(layout: FastState, gains: Gains, mixer: FloatArray, h: float
     r = omega_sp - omega
     i_rate = sel(layout.i_rate) + h * r
     tau = gains.rate_kp * r + gains.rate_ki * i_rate + (gains.rate_kd / h) * (r - sel(layout.rate_err_prev))
-    K = np.concatenate((sel(layout.thrust_sp), tau), axis=1) @ mixer.T
+    P = np.concatenate((sel(layout.thrust_sp), tau), axis=1)
     A = np.zeros((layout.width, layout.width))
     A[:, layout.i_att] = i_att
     A[:, layout.e_prev] = e
     A[:, layout.i_rate] = i_rate
     A[:, layout.rate_err_prev] = r
-    return A, K
+    return A, P
 
 
 @dataclass(frozen=True)
@@ -186,65 +190,97 @@ class TickMaps:
     """The 500 Hz ticks of one step as matrices on the fast state.
 
     Each step starts by zeroing the step accumulators (phi, s, impulse): ``first``.
-    ``free`` is a tick whose commands are not saturated; its powers compose ticks.
+    ``free`` is a tick where nothing saturates; its powers compose ticks.
 
     first : (width, width) the reset.
     tick : (width, width) one tick, once the saturated motor commands are in ``f_cmd``.
-    command : (width, 4) motor commands before saturation.
-    step, commands : the reset and all ``ticks`` free ticks (width, width), and every tick's
-        commands on the way (width, 4 ticks).
-    rest, rest_commands : indexed by r = 1 .. ticks, r free ticks and their commands (entry 0 unused).
+    demand : (width, 4) one tick's thrust setpoint and torques before saturation (:func:`controller_tick`).
+    step, demands : the reset and all ``ticks`` free ticks (width, width), and every tick's
+        demand on the way (width, 4 ticks).
+    rest, rest_demands : indexed by r = 1 .. ticks, r free ticks and their demands (entry 0 unused).
+    mixer_t : (4, 4) ``demand @ mixer_t`` are the motor commands, N.
+    torque_limit : (3,) the rate loop's output limits, N m.  cap : power distribution by
+        :attr:`~cosim.config.flight.PowerDistribution.CAP` (else per-motor clamping).
     f_cmd : the columns of the motor commands.  ticks : ticks per step.
     """
 
     first: FloatArray
     tick: FloatArray
-    command: FloatArray
+    demand: FloatArray
     step: FloatArray
-    commands: FloatArray
+    demands: FloatArray
     rest: tuple[FloatArray, ...]
-    rest_commands: tuple[FloatArray, ...]
+    rest_demands: tuple[FloatArray, ...]
+    mixer_t: FloatArray
+    torque_limit: FloatArray
+    cap: bool
     f_cmd: slice
     ticks: int
 
     @classmethod
     def build(cls, plant_tick: FloatArray, layout: FastState, gains: Gains, mixer: FloatArray,
-              h: float, ticks: int) -> TickMaps:
+              h: float, ticks: int, cfg: ControllerConfig) -> TickMaps:
         """Compose the controller with ``plant_tick`` (:func:`~cosim.dynamics.rigid_body.plant_tick_matrix`)."""
-        control, command = controller_tick(layout, gains, mixer, h)
+        control, demand = controller_tick(layout, gains, h)
         tick = plant_tick + control
         first = np.eye(layout.width)
         first[layout.step_accumulators, layout.step_accumulators] = 0.0
         load = np.eye(layout.width)  # z @ load puts the unsaturated commands into f_cmd
-        load[:, layout.f_cmd] = command
+        load[:, layout.f_cmd] = demand @ mixer.T
         free = load @ tick
         powers = [np.eye(layout.width)]
         for _ in range(ticks):
             powers.append(powers[-1] @ free)
-        rest_commands = [np.concatenate([p @ command for p in powers[:max(r, 1)]], axis=1) for r in range(ticks + 1)]
-        return cls(first, tick, command, first @ powers[ticks], first @ rest_commands[ticks],
-                   tuple(powers), tuple(rest_commands), layout.f_cmd, ticks)
+        rest_demands = [np.concatenate([p @ demand for p in powers[:max(r, 1)]], axis=1) for r in range(ticks + 1)]
+        return cls(first, tick, demand, first @ powers[ticks], first @ rest_demands[ticks],
+                   tuple(powers), tuple(rest_demands), np.ascontiguousarray(mixer.T),
+                   np.asarray(cfg.rate_output_limit_n_m, dtype=float),
+                   cfg.power_distribution == PowerDistribution.CAP, layout.f_cmd, ticks)
 
 
-def _within(u: FloatArray, f_high: FloatArray | float) -> bool:
+def distribute(f: FloatArray, f_high: FloatArray | float, cap: bool, out: FloatArray) -> FloatArray:
+    """Fit motor commands ``f`` (n, 4), N, into [0, ``f_high``] (a float or (n, 1)), into ``out``.
+
+    ``cap``: the firmware's ``powerDistributionCap``, all four lowered by the excess of the
+    highest over ``f_high``, then each raised to 0; else each motor clamped on its own.
+    """
+    if cap:
+        excess = np.maximum(f.max(axis=1, keepdims=True) - f_high, 0.0)
+        return np.maximum(f - excess, 0.0, out=out)
+    return np.minimum(np.maximum(f, 0.0), f_high, out=out)
+
+
+def _free(demands: FloatArray, maps: TickMaps, f_high: FloatArray | float) -> bool:
+    """Whether no torque of ``demands`` (n, 4 k) leaves its limit and no motor command leaves [0, f_high]."""
+    n = demands.shape[0]
+    per_tick = demands.reshape(n, -1, 4)
+    if not np.all(np.abs(per_tick[:, :, 1:]) <= maps.torque_limit):
+        return False
+    u = (per_tick @ maps.mixer_t).reshape(n, -1)
     return bool(u.min() >= 0.0 and (u.max() <= f_high if isinstance(f_high, float) else np.all(u <= f_high)))
 
 
-def run_ticks(z: FloatArray, maps: TickMaps, f_high: FloatArray | float) -> FloatArray:
-    """Advance the fast state ``z`` (n, width) in place by one step of ticks, motors saturated to [0, f_high].
+def saturated_commands(demand: FloatArray, maps: TickMaps, f_high: FloatArray | float, out: FloatArray) -> FloatArray:
+    """Motor commands (n, 4), N, into ``out``, of one tick's ``demand`` (n, 4): the firmware's saturations in order."""
+    np.clip(demand[:, 1:], -maps.torque_limit, maps.torque_limit, out=demand[:, 1:])
+    return distribute(demand @ maps.mixer_t, f_high, maps.cap, out)
 
-    While no command of the remaining ticks leaves the range, they are one product with
-    a composed map; otherwise the ticks go one by one, saturated, until the rest is
+
+def run_ticks(z: FloatArray, maps: TickMaps, f_high: FloatArray | float) -> FloatArray:
+    """Advance the fast state ``z`` (n, width) in place by one step of ticks, saturated as the firmware does.
+
+    While nothing of the remaining ticks saturates, they are one product with a
+    composed map; otherwise the ticks go one by one, saturated, until the rest is
     free. (Usually the whole step is free, or only its first tick saturates: the D terms
     kick when the velocity loop changes the attitude setpoint.) ``f_high`` is a float,
     or (n, 1) per-drone limits (0 for drones whose motors are off).
     """
-    if _within(z @ maps.commands, f_high):
+    if _free(z @ maps.demands, maps, f_high):
         return np.matmul(z, maps.step, out=z)
     np.matmul(z, maps.first, out=z)
     for left in range(maps.ticks - 1, -1, -1):
-        np.minimum(np.maximum(z @ maps.command, 0.0), f_high, out=z[:, maps.f_cmd])
+        saturated_commands(z @ maps.demand, maps, f_high, z[:, maps.f_cmd])
         np.matmul(z, maps.tick, out=z)
-        if left and _within(z @ maps.rest_commands[left], f_high):
+        if left and _free(z @ maps.rest_demands[left], maps, f_high):
             return np.matmul(z, maps.rest[left], out=z)
     return z

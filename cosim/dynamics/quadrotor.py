@@ -98,7 +98,7 @@ class QuadrotorDynamics:
         self.airframe = Airframe.from_config(cfg.quadrotor, cfg.gravity_m_s2)
         self.gains = Gains.from_config(cfg.controller, self.airframe, cfg.step_s)
         self.maps = TickMaps.build(plant_tick_matrix(_Z, self.airframe, self.tick_s), _Z, self.gains,
-                                   self.airframe.mixer, self.tick_s, ticks)
+                                   self.airframe.mixer, self.tick_s, ticks, cfg.controller)
         n = state.n_agents
         self.z = np.zeros((n, _Z.width))
         self.velocity_pid = np.zeros((n, 6))  # velocity error and its integral, per axis
@@ -222,11 +222,12 @@ class QuadrotorDynamics:
         """The constant arguments of :func:`~cosim.dynamics.quadrotor_kernel.step` after ``hits``, in order."""
         g, m, af, cfg = self.gains, self.maps, self.airframe, self.cfg
         squares = quadrotor_kernel.sparse_rows([m.step, m.first, m.tick, *m.rest[1:]])
-        commands = quadrotor_kernel.sparse_rows([m.commands, m.command, *m.rest_commands[1:]])
+        demands = quadrotor_kernel.sparse_rows([m.demands, m.demand, *m.rest_demands[1:]])
         forms = af.gyro_forms
         gyro_coef = np.array([forms[5, 0], forms[6, 1], forms[1, 2]])  # (1, 2), (2, 0), (0, 1) of omega outer omega
         return (self.disturbances.decay, cfg.step_s, np.diag(g.velocity[:3]).copy(), np.diag(g.velocity[3:]).copy(),
-                g.output_low, g.output_high, g.thrust_base, gyro_coef, squares, commands, m.ticks, self._i_low,
+                g.output_low, g.output_high, g.thrust_base, gyro_coef, squares, demands, m.mixer_t, m.torque_limit,
+                m.cap, m.ticks, self._i_low,
                 self._i_high, float(self._tilt_map[1, 0]), float(self._axial_map[2]), self._drag_dv,
                 float(self._gravity_dv[2]), self._collide2, cfg.quadrotor.rotor_radius_m, self._tan_cone,
                 cfg.disturbances.downwash_gain, cfg.step_s / af.mass, self._cos_flip)

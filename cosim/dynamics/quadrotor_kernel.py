@@ -3,7 +3,7 @@
 The NumPy path is the reference: at a handful of drones its cost is the ~60
 NumPy calls per 10 ms step, not the arithmetic. :func:`step` does the whole step
 in one call, drone by drone: the gusts, the velocity PID, tilt and yaw errors,
-the 500 Hz ticks with their saturation (products with the sparse tick maps row
+the 500 Hz ticks with their saturations (products with the sparse tick maps row
 by row, each column summed in row order as in the dense product), thrust, drag,
 gravity, collisions and downwash between live drones, and the end of the step
 (attitude turn, position, velocity), for every role (levelling, motors off,
@@ -24,9 +24,9 @@ from cosim.jit import AVAILABLE, jit
 __all__ = ["AVAILABLE", "step"]
 
 
-# Indices into the stacks of :func:`sparse_rows`: the fast-state maps, then the motor-command maps.
+# Indices into the stacks of :func:`sparse_rows`: the fast-state maps, then the demand (thrust, torque) maps.
 STEP, FIRST, TICK, REST = 0, 1, 2, 2  # rest[r] (r = 1 .. ticks) is entry REST + r
-COMMANDS, COMMAND, REST_COMMANDS = 0, 1, 1  # rest_commands[r] is entry REST_COMMANDS + r
+DEMANDS, DEMAND, REST_DEMANDS = 0, 1, 1  # rest_demands[r] is entry REST_DEMANDS + r
 
 
 def sparse_rows(maps: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -48,25 +48,42 @@ def sparse_rows(maps: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndar
 
 @jit
 def _advance_ticks(z: np.ndarray, squares: tuple[np.ndarray, np.ndarray, np.ndarray],
-                   commands: tuple[np.ndarray, np.ndarray, np.ndarray], ticks: int, f_high: float, f_cmd0: int,
-                   buf: np.ndarray, u: np.ndarray) -> None:
+                   demands: tuple[np.ndarray, np.ndarray, np.ndarray], mixer_t: np.ndarray, torque_limit: np.ndarray,
+                   cap: bool, ticks: int, f_high: float, f_cmd0: int, buf: np.ndarray, u: np.ndarray,
+                   f: np.ndarray) -> None:
     """:func:`cosim.dynamics.controller.run_ticks` for one drone's fast state ``z`` (width,), in place.
 
-    ``squares`` and ``commands`` are the stacks of :func:`sparse_rows`; ``buf`` and ``u``
-    are scratch of the width and of 4 ``ticks``.
+    ``squares`` and ``demands`` are the stacks of :func:`sparse_rows`; ``buf``, ``u`` and ``f``
+    are scratch of the width, of 4 ``ticks`` and of 4.
     """
-    if _free(z, commands, COMMANDS, 4 * ticks, f_high, u):
+    if _free(z, demands, DEMANDS, ticks, mixer_t, torque_limit, f_high, u, f):
         _times(z, squares, STEP, buf)
         return
     _times(z, squares, FIRST, buf)
     for left in range(ticks - 1, -1, -1):
-        _product(z, commands, COMMAND, 4, u)
+        _product(z, demands, DEMAND, 4, u)
+        for a in range(3):
+            u[1 + a] = min(max(u[1 + a], -torque_limit[a]), torque_limit[a])
+        _mix(u, 0, mixer_t, f)
+        excess = 0.0
+        if cap:
+            excess = max(max(max(f[0], f[1]), max(f[2], f[3])) - f_high, 0.0)
         for c in range(4):
-            z[f_cmd0 + c] = min(max(u[c], 0.0), f_high)
+            z[f_cmd0 + c] = max(f[c] - excess, 0.0) if cap else min(max(f[c], 0.0), f_high)
         _times(z, squares, TICK, buf)
-        if left and _free(z, commands, REST_COMMANDS + left, 4 * left, f_high, u):
+        if left and _free(z, demands, REST_DEMANDS + left, left, mixer_t, torque_limit, f_high, u, f):
             _times(z, squares, REST + left, buf)
             return
+
+
+@jit
+def _mix(u: np.ndarray, at: int, mixer_t: np.ndarray, f: np.ndarray) -> None:
+    """Motor commands ``f`` (4,) of the demand ``u[at:at + 4]`` (thrust, torques): ``u @ mixer_t``."""
+    for c in range(4):
+        acc = 0.0
+        for k in range(4):
+            acc += u[at + k] * mixer_t[k, c]
+        f[c] = acc
 
 
 @jit
@@ -88,13 +105,18 @@ def _product(z: np.ndarray, stack: tuple[np.ndarray, np.ndarray, np.ndarray], m:
 
 
 @jit
-def _free(z: np.ndarray, stack: tuple[np.ndarray, np.ndarray, np.ndarray], m: int, k: int, f_high: float,
-          u: np.ndarray) -> bool:
-    """Whether every motor command ``z @ A`` (map ``m``, k columns) lies in [0, f_high] (``u``: scratch)."""
-    _product(z, stack, m, k, u)
-    for c in range(k):
-        if u[c] < 0.0 or u[c] > f_high:
-            return False
+def _free(z: np.ndarray, stack: tuple[np.ndarray, np.ndarray, np.ndarray], m: int, ticks: int, mixer_t: np.ndarray,
+          torque_limit: np.ndarray, f_high: float, u: np.ndarray, f: np.ndarray) -> bool:
+    """Whether the demands ``z @ A`` (map ``m``, ``ticks`` of 4 columns) saturate nothing (``u``, ``f``: scratch)."""
+    _product(z, stack, m, 4 * ticks, u)
+    for t in range(ticks):
+        for a in range(3):
+            if abs(u[4 * t + 1 + a]) > torque_limit[a]:
+                return False
+        _mix(u, 4 * t, mixer_t, f)
+        for c in range(4):
+            if f[c] < 0.0 or f[c] > f_high:
+                return False
     return True
 
 
@@ -111,7 +133,8 @@ def _control(q: np.ndarray, v_sp: np.ndarray, v_est: np.ndarray, pid: np.ndarray
              R0: np.ndarray, angles: np.ndarray, dv: np.ndarray, level: np.ndarray, off: np.ndarray,
              frozen: np.ndarray, f_high: np.ndarray, dt: float, kp: np.ndarray, ki: np.ndarray, out_low: np.ndarray,
              out_high: np.ndarray, thrust_base: float, gyro_coef: np.ndarray,
-             squares: tuple[np.ndarray, np.ndarray, np.ndarray], commands: tuple[np.ndarray, np.ndarray, np.ndarray],
+             squares: tuple[np.ndarray, np.ndarray, np.ndarray], demands: tuple[np.ndarray, np.ndarray, np.ndarray],
+             mixer_t: np.ndarray, torque_limit: np.ndarray, cap: bool,
              ticks: int, i_low: np.ndarray, i_high: np.ndarray, inv_dt_mass: float, inv_mass: float,
              drag_dv: np.ndarray, gravity_dv: float) -> None:
     """The controlled part of the step: fills ``R0``, ``angles``, ``dv``; advances ``pid`` and ``z``.
@@ -121,6 +144,7 @@ def _control(q: np.ndarray, v_sp: np.ndarray, v_est: np.ndarray, pid: np.ndarray
     """
     buf = np.empty(z.shape[1])
     u = np.empty(max(3, 4 * ticks))
+    f = np.empty(4)
     f_cmd0 = z.shape[1] - 4
     for i in range(q.shape[0]):
         R = R0[i]
@@ -156,7 +180,7 @@ def _control(q: np.ndarray, v_sp: np.ndarray, v_est: np.ndarray, pid: np.ndarray
         zi[30], zi[31], zi[32] = gyro_coef[0] * w1 * w2, gyro_coef[1] * w2 * w0, gyro_coef[2] * w0 * w1
         for m in range(4):
             zi[18 + m] += zi[18 + m] * motor_noise[i, m]
-        _advance_ticks(zi, squares, commands, ticks, f_high[i], f_cmd0, buf, u)
+        _advance_ticks(zi, squares, demands, mixer_t, torque_limit, cap, ticks, f_high[i], f_cmd0, buf, u, f)
         for k in range(6):
             zi[9 + k] = min(max(zi[9 + k], i_low[k]), i_high[k])
         impulse = zi[28]
@@ -230,9 +254,9 @@ def step(q: np.ndarray, v_sp: np.ndarray, v_est: np.ndarray, pid: np.ndarray, z:
          frozen: np.ndarray, live: np.ndarray, f_high: np.ndarray, margin: np.ndarray, hits: np.ndarray,
          decay: float, dt: float, kp: np.ndarray, ki: np.ndarray, out_low: np.ndarray, out_high: np.ndarray,
          thrust_base: float, gyro_coef: np.ndarray, squares: tuple[np.ndarray, np.ndarray, np.ndarray],
-         commands: tuple[np.ndarray, np.ndarray, np.ndarray], ticks: int,
-         i_low: np.ndarray, i_high: np.ndarray, inv_dt_mass: float, inv_mass: float, drag_dv: np.ndarray,
-         gravity_dv: float, collide2: float, rotor: float, tan_cone: float, downwash_gain: float,
+         demands: tuple[np.ndarray, np.ndarray, np.ndarray], mixer_t: np.ndarray, torque_limit: np.ndarray,
+         cap: bool, ticks: int, i_low: np.ndarray, i_high: np.ndarray, inv_dt_mass: float, inv_mass: float,
+         drag_dv: np.ndarray, gravity_dv: float, collide2: float, rotor: float, tan_cone: float, downwash_gain: float,
          downwash_dv: float, cos_flip: float) -> tuple[int, bool, bool]:
     """One whole step of every drone, in place.
 
@@ -253,7 +277,8 @@ def step(q: np.ndarray, v_sp: np.ndarray, v_est: np.ndarray, pid: np.ndarray, z:
             gust[i, k] = gust[i, k] * decay + kick[i, k]
             wind[i, k] = wind_mean[k] + gust[i, k]
     _control(q, v_sp, v_est, pid, z, yaw_sp_plus_pi, velocity, wind, motor_noise, R0, angles, dv, level, off, frozen,
-             f_high, dt, kp, ki, out_low, out_high, thrust_base, gyro_coef, squares, commands, ticks, i_low, i_high,
+             f_high, dt, kp, ki, out_low, out_high, thrust_base, gyro_coef, squares, demands, mixer_t, torque_limit,
+             cap, ticks, i_low, i_high,
              inv_dt_mass, inv_mass, drag_dv, gravity_dv)
     count = 0
     if n > 1:
