@@ -95,29 +95,44 @@ class LinkLog:
         """
         if not self.enabled or self._max_rows < 0 or not len(sender):
             return
+        window = np.floor(tx_start / self._window_s).astype(np.int64)
+        first, last = int(window.min()), int(window.max())
+        # windows from the block's frames, not its cells: at scale a block lies in one or two windows
+        windows = [first] if first == last else np.unique(window).tolist()
+        if cells is None and np.count_nonzero(codes != _BELOW) > codes.size // 4:
+            # one collision domain: whole rows summed per sender, no cell ever located
+            for w in windows:
+                at = slice(None) if first == last else window == w
+                self._window(w).add_rows(sender[at], codes[at])
+        else:
+            if cells is None:
+                cells = np.flatnonzero(codes.ravel() != _BELOW)
+            for w, heard, delivered in self._cell_groups(window, windows, sender, codes, cells):
+                self._window(w).add(heard, delivered)
+        # frames end in order and last at most milliseconds: a window two behind the oldest is complete
+        self.close(before=first - 1)
+
+    def _window(self, w: int) -> _Window:
+        if w not in self._open:
+            self._open[w] = _Window(self._n)
+        return self._open[w]
+
+    def _cell_groups(
+        self, window: NDArray[np.int64], windows: list[int], sender: NDArray[np.int32],
+        codes: NDArray[np.int8], cells: NDArray[np.intp],
+    ) -> list[tuple[int, NDArray[np.int64], NDArray[np.int64]]]:
+        """Per window: the keys (sender * n + receiver) of the heard and of the delivered cells among ``cells``."""
         n = self._n
-        flat = codes.ravel()
-        if cells is None:
-            cells = np.flatnonzero(flat != _BELOW)
-        code = flat[cells]
+        code = codes.ravel()[cells]
         for o in _UNCOUNTED:  # receiver busy, down or on another channel: no link in this frame
             cells, code = cells[code != o], code[code != o]
         frame_i = cells // n
         key = sender.astype(np.int64)[frame_i] * n + (cells - frame_i * n)
         delivered = code == _DELIVERED
-        window = np.floor(tx_start / self._window_s).astype(np.int64)
-        first, last = int(window.min()), int(window.max())
-        # windows from the block's frames, not its cells: at scale a block lies in one or two windows
-        if first == last:
-            groups = [(first, key, key[delivered])] if key.size else []
-        else:
-            cell_window = window[frame_i]
-            groups = [(w, key[at], key[at & delivered])
-                      for w in np.unique(window).tolist() if (at := cell_window == w).any()]
-        for w, heard, delivered_keys in groups:
-            self._open.setdefault(w, _Window(self._n)).add(heard, delivered_keys)
-        # frames end in order and last at most milliseconds: a window two behind the oldest is complete
-        self.close(before=first - 1)
+        if len(windows) == 1:
+            return [(windows[0], key, key[delivered])] if key.size else []
+        cell_window = window[frame_i]
+        return [(w, key[at], key[at & delivered]) for w in windows if (at := cell_window == w).any()]
 
     def close(self, before: float = math.inf) -> None:
         """Close the windows with index below ``before`` and write their whole chunks; all rows by default."""
@@ -150,7 +165,7 @@ class _Window:
     """Counts of one open window: key lists (sender * n + receiver) while sparse, dense (n * n) once many."""
 
     def __init__(self, n: int) -> None:
-        self._size = n * n
+        self._n, self._size = n, n * n
         self._keys: list[tuple[NDArray[np.int64], NDArray[np.int64]]] = []
         self._pending = 0
         self._dense: tuple[NDArray[np.int64], NDArray[np.int64]] | None = None
@@ -162,6 +177,30 @@ class _Window:
         if self._pending > self._size // 4:  # a collision domain hears on every pair: fold into dense counts
             self._dense = self.counts()
             self._keys, self._pending = [], 0
+
+    def add_rows(self, sender: NDArray[np.int32], codes: NDArray[np.int8]) -> None:
+        """Count whole outcome rows: ``codes[i]`` (shape (n,)) of a frame sent by ``sender[i]``.
+
+        Rows are added to the (n, n) counts in passes of at most one row per
+        sender (a fancy-indexed ``+=`` adds a repeated index once), as many as
+        the most frames one sender has in the block: a few. ``np.add.reduceat``
+        over the sender groups was 7x slower.
+        """
+        order = np.argsort(sender, kind="stable")
+        sorted_sender, rows = sender[order], codes[order]
+        starts = np.flatnonzero(np.r_[True, sorted_sender[1:] != sorted_sender[:-1]])
+        rank = np.arange(len(rows)) - np.repeat(starts, np.diff(np.r_[starts, len(rows)]))
+        heard = rows != _BELOW
+        for o in _UNCOUNTED:
+            heard &= rows != o
+        delivered = rows == _DELIVERED
+        if self._dense is None:
+            self._dense = (np.zeros(self._size, dtype=np.int64), np.zeros(self._size, dtype=np.int64))
+        heard_counts, delivered_counts = (d.reshape(self._n, self._n) for d in self._dense)
+        for r in range(int(rank.max()) + 1):
+            at = rank == r
+            heard_counts[sorted_sender[at]] += heard[at]
+            delivered_counts[sorted_sender[at]] += delivered[at]
 
     def counts(self) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
         """Dense heard and delivered counts, shape (n * n,)."""

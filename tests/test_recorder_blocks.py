@@ -1,0 +1,245 @@
+"""The recorder's block paths against their one-at-a-time references.
+
+``Recorder.frames`` against ``Recorder.frame`` row by row, ``next_row`` /
+``commit_row`` against ``sample``, the dense outcome counts against the sparse
+ones, and the link table against the np.unique implementation it replaced:
+same files, same errors.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+import pytest
+
+from cosim import h5links
+from cosim.h5frames import count_outcomes
+from cosim.h5links import LinkLog, _Window
+from cosim.radio.outcomes import HEARD, N_OUTCOMES, Outcome
+from cosim.recorder import Recorder, Variable
+
+IDS = ("a", "b", "c", "d", "e")
+VARIABLES = (
+    Variable("position", ("agent", "axis"), "f8", "m", "position"),
+    Variable("phase", ("agent",), "f8", "rad", "phase"),
+    Variable("status", ("agent",), "i1", None, "status"),
+    Variable("count", ("agent",), "i4", "1", "a second integer dtype"),
+)
+BELOW = int(Outcome.BELOW_SENSITIVITY)
+
+
+def make(path: Path, rows: int = 7) -> Recorder:
+    return Recorder(path, IDS, VARIABLES, store_outcome_matrix=True, root_attrs={}, flush_rows=rows)
+
+
+def random_frames(rng: np.random.Generator, k: int, n: int = 5, density: float = 0.6) -> tuple[np.ndarray, ...]:
+    """k frames in end order: starts, ends, senders (int64), payloads (int64), codes (k, n) int8."""
+    start = np.sort(rng.uniform(0.0, 3.0, k))
+    end = start + rng.uniform(1e-4, 1e-3, k)
+    sender = rng.integers(0, n, k)
+    payload = rng.integers(0, 61, k)
+    codes = np.where(rng.random((k, n)) < density, rng.choice([0, 1, 3, 4, 5, 7, 8], size=(k, n)), BELOW)
+    codes = codes.astype(np.int8)
+    codes[np.arange(k), sender] = Outcome.SENDER
+    return start, end, sender, payload, codes
+
+
+def datasets(path: Path) -> dict[str, Any]:
+    """Every dataset's values (and the radio group's attributes), by name."""
+    out: dict[str, Any] = {}
+    with h5py.File(path, "r") as f:
+        f.visititems(lambda name, obj: out.__setitem__(name, obj[()]) if isinstance(obj, h5py.Dataset) else None)
+        out["radio attrs"] = dict(f["radio"].attrs)
+    return out
+
+
+def assert_same_files(a: Path, b: Path, skip: tuple[str, ...] = ()) -> None:
+    da, db = datasets(a), datasets(b)
+    assert da.keys() == db.keys()
+    for name in da:
+        if not name.startswith(skip):
+            np.testing.assert_array_equal(da[name], db[name], err_msg=name)
+
+
+def test_frames_in_blocks_write_the_file_frame_by_frame_writes(tmp_path: Path) -> None:
+    """Blocks of 1..20 frames straddling the 7-row buffer, an early flush, k = 1: same radio group as frame()."""
+    rng = np.random.default_rng(7)
+    start, end, sender, payload, codes = random_frames(rng, 300)
+    one, many = make(tmp_path / "one.h5"), make(tmp_path / "many.h5")
+    for i in range(300):
+        one.frame(float(start[i]), float(end[i]), int(sender[i]), int(payload[i]), codes[i])
+    i = 0
+    while i < 300:
+        k = int(rng.integers(1, 21))
+        many.frames(start[i:i + k], end[i:i + k], sender[i:i + k], payload[i:i + k], codes[i:i + k])
+        i += k
+        if i > 150 and many.n_frames - many._frames.written > 3:
+            many.flush()  # a block may follow a flush that left the buffer part full
+    assert one.n_frames == many.n_frames == 300
+    np.testing.assert_array_equal(one.outcome_totals(), many.outcome_totals())
+    one.finish({})
+    many.finish({})
+    assert_same_files(tmp_path / "one.h5", tmp_path / "many.h5")
+
+
+@pytest.mark.parametrize(("row", "message"), [
+    ((0.2, 0.1, 0, 10), "tx_start=0.2, tx_end=0.1"),
+    ((0.0, 0.1, 5, 10), "sender=5"),
+    ((0.0, 0.1, -1, 10), "sender=-1"),
+    ((0.0, 0.1, 0, 40000), "payload_bytes=40000"),
+    ((np.nan, 0.1, 0, 10), "tx_start=nan"),
+])
+def test_a_bad_frame_in_a_block_raises_what_frame_raises(
+        tmp_path: Path, row: tuple[float, float, int, int], message: str) -> None:
+    """Same ValueError as frame() for the bad row (k = 1 too), and nothing of the block is logged."""
+    rec = make(tmp_path / "x.h5")
+    codes = np.full((4, 5), BELOW, dtype=np.int8)
+    with pytest.raises(ValueError) as single:
+        rec.frame(*row, codes[0])
+    assert message in str(single.value)
+    start, end = np.array([0.0, 0.0, row[0], 0.0]), np.array([0.1, 0.1, row[1], 0.1])
+    sender, payload = np.array([1, 1, row[2], 1]), np.array([10, 10, row[3], 10])
+    for k in (slice(None), slice(2, 3)):
+        with pytest.raises(ValueError) as block:
+            rec.frames(start[k], end[k], sender[k], payload[k], codes[k])
+        assert str(block.value) == str(single.value)
+    assert rec.n_frames == 0
+    rec.abort("failed", "test")
+
+
+def test_block_shapes_are_checked(tmp_path: Path) -> None:
+    """Outcomes of the wrong shape or dtype, columns of different lengths, float senders."""
+    rec = make(tmp_path / "x.h5")
+    t, s = np.zeros(3), np.zeros(3, dtype=np.int64)
+    with pytest.raises(ValueError, match=r"outcomes must have shape \(3, 5\).*\(3, 4\)"):
+        rec.frames(t, t, s, s, np.zeros((3, 4), dtype=np.int8))
+    with pytest.raises(ValueError, match=r"outcomes must have shape \(3, 5\).*float64"):
+        rec.frames(t, t, s, s, np.zeros((3, 5)))
+    with pytest.raises(ValueError, match=r"must all have shape \(3,\)"):
+        rec.frames(t, np.zeros(2), s, s, np.zeros((3, 5), dtype=np.int8))
+    with pytest.raises(ValueError, match="integer arrays"):
+        rec.frames(t, t, s.astype(float), s, np.zeros((3, 5), dtype=np.int8))
+    assert rec.n_frames == 0
+    rec.abort("failed", "test")
+
+
+def test_next_row_and_commit_write_what_sample_writes(tmp_path: Path) -> None:
+    """Rows filled in place through next_row() equal sample()'s, over several blocks; the views are the buffers."""
+    rng = np.random.default_rng(2)
+    rows = [{"position": rng.random((5, 3)), "phase": rng.random(5),
+             "status": rng.integers(0, 3, 5).astype("i1"), "count": rng.integers(0, 9, 5).astype("i4")}
+            for _ in range(30)]
+    a, b = make(tmp_path / "a.h5"), make(tmp_path / "b.h5")
+    for k, values in enumerate(rows):
+        a.sample(0.1 * k, values)
+        view = b.next_row(0.1 * k)
+        assert view.keys() == values.keys()
+        for name, arr in values.items():
+            np.copyto(view[name], arr)
+        assert b.row_is_finite()
+        b.commit_row()
+    assert a.n_samples == b.n_samples == 30
+    a.finish({})
+    b.finish({})
+    assert_same_files(tmp_path / "a.h5", tmp_path / "b.h5")
+
+
+def test_row_views_share_one_block_per_dtype_and_catch_non_finite(tmp_path: Path) -> None:
+    """The float variables of a row are one block's row; a NaN or inf in any makes row_is_finite False."""
+    rec = make(tmp_path / "x.h5")
+    (floats,) = rec._float_blocks  # the recorder's own buffers; read-only use
+    for name in ("position", "phase"):
+        for bad in (np.nan, np.inf, -np.inf):
+            view = rec.next_row(1.0)
+            assert np.shares_memory(view[name], floats)
+            for arr in view.values():
+                arr[...] = 0
+            assert rec.row_is_finite()
+            view[name].flat[-1] = bad
+            assert not rec.row_is_finite()
+    view["phase"][...] = 0.0
+    view["status"][...] = -1  # integers are never checked
+    assert rec.row_is_finite()
+    rec.commit_row()
+    with pytest.raises(RuntimeError, match="without a row"):
+        rec.commit_row()
+    with pytest.raises(ValueError, match=r"t=0\.5 after t=1\.0"):
+        rec.next_row(0.5)
+    rec.abort("failed", "test")
+
+
+@pytest.mark.parametrize("density", [0.0, 0.02, 0.2, 0.3, 0.9, 1.0])
+def test_dense_and_sparse_outcome_counts_agree(density: float) -> None:
+    """count_outcomes by whole-block comparisons equals the sparse bincount, and both equal a direct count."""
+    rng = np.random.default_rng(int(density * 100))
+    codes = random_frames(rng, 200, n=40, density=density)[4]
+    direct_frame = np.stack([(codes == o).sum(axis=1) for o in range(N_OUTCOMES)], axis=1)
+    direct_agent = np.stack([(codes == o).sum(axis=0) for o in range(N_OUTCOMES)], axis=1)
+    dense = count_outcomes(codes, dense_fraction=-1.0)
+    sparse = count_outcomes(codes, dense_fraction=2.0)
+    assert dense[2] is None and sparse[2] is not None
+    for got in (dense, sparse):
+        np.testing.assert_array_equal(got[0], direct_frame)
+        np.testing.assert_array_equal(got[1], direct_agent)
+
+
+class ReferenceLinkLog(LinkLog):
+    """The link table as counted before blocks: every cell located, windows found by np.unique over the cells."""
+
+    def add(self, tx_start: np.ndarray, sender: np.ndarray, codes: np.ndarray, cells: Any = None) -> None:
+        if not self.enabled or self._max_rows < 0 or not len(sender):
+            return
+        n = self._n
+        cells = np.flatnonzero(codes.ravel() != BELOW)
+        frame_i, agent_i = np.divmod(cells, n)
+        code = codes.ravel()[cells].astype(np.int64)
+        window = np.floor(tx_start / self._window_s).astype(np.int64)
+        keep = np.isin(code, [int(o) for o in HEARD]) | (code == Outcome.SENDER)
+        frame_i, agent_i, code = frame_i[keep], agent_i[keep], code[keep]
+        key = sender[frame_i].astype(np.int64) * n + agent_i
+        cell_window = window[frame_i]
+        for w in np.unique(cell_window).tolist():
+            at = cell_window == w
+            self._open.setdefault(w, _Window(n)).add(key[at], key[at & (code == 0)])
+        self.close(before=int(window.min()) - 1)
+
+
+@pytest.mark.parametrize("max_rows", [5_000_000, 700])
+def test_link_table_equals_the_np_unique_implementation(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, max_rows: int) -> None:
+    """Sparse and dense blocks over 0.05 s windows (blocks straddle them), 16-row chunks: same datasets and attrs.
+
+    With ``max_rows`` = 700 the table is truncated, at the same window in both.
+    """
+    monkeypatch.setattr(h5links, "CHUNK_ROWS", 16)
+    paths = {"add": 0, "add_rows": 0}
+    for method in paths:
+        def counted(self: _Window, *args: Any, _name: str = method, _f: Any = getattr(_Window, method)) -> None:
+            paths[_name] += 1
+            _f(self, *args)
+        monkeypatch.setattr(_Window, method, counted)
+    rng = np.random.default_rng(max_rows % 97)
+    n, t0 = 30, 0.0
+    files = {name: h5py.File(tmp_path / f"{name}.h5", "w") for name in ("new", "old")}
+    logs = {"new": LinkLog(files["new"].create_group("radio"), n, 0.05, max_rows),
+            "old": ReferenceLinkLog(files["old"].create_group("radio"), n, 0.05, max_rows)}
+    for _ in range(60):
+        k = int(rng.integers(1, 80))
+        start, _end, sender, _payload, codes = random_frames(rng, k, n=n, density=float(rng.choice([0.05, 0.9])))
+        start = t0 + start / 3.0 * rng.uniform(0.01, 0.2)  # 1 to 4 windows per block
+        t0 = float(start[-1])
+        for log in logs.values():
+            log.add(start, sender.astype(np.int32), codes)
+    for log, f in zip(logs.values(), files.values()):
+        log.close()
+        f.close()
+    assert logs["new"].counted == logs["old"].counted > 0
+    assert paths["add_rows"] > 5 and paths["add"] > 5  # dense blocks (new log only) and cell keys (both) ran
+    assert_same_files(tmp_path / "new.h5", tmp_path / "old.h5")
+    with h5py.File(tmp_path / "new.h5", "r") as f:
+        truncated = str(f["radio"].attrs["link_table"]).startswith("truncated")
+        assert truncated == (max_rows == 700)
+        assert f["radio/link"].shape[0] > 16
