@@ -143,7 +143,7 @@ class RadioLoop:
     def _advance(self, limit: float, now: float) -> None:
         """Handle every radio event before ``limit`` (and those at ``now``), then report the frames."""
         L, medium, fw = self._L, self._medium, self._fw
-        L[lk.L_STALE] = medium.candidates_stale
+        L[lk.L_STALE] = medium.rebuild_pending()  # if so, the kernel asks for the table at its next transmit
         sent = L[lk.L_N_FRAMES]
         est = fw.position_estimate()
         while True:

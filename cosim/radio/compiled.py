@@ -77,10 +77,19 @@ class CompiledMedium(PhysicalBase):
 
     # -- for the swarm radio loop (cosim.firmware.radio_loop), which runs the per-frame work itself
 
-    @property
-    def candidates_stale(self) -> bool:
-        """Whether the positions changed since the tree last saw them (False without culling)."""
-        return self._cull is not None and self._state.version != self._version
+    def rebuild_pending(self) -> bool:
+        """Whether the next transmit would rebuild the tree (False without culling).
+
+        If the positions changed but every agent is still within its margin, the tree takes
+        note now, as :meth:`transmit` would (the same no-op refresh, on the same positions).
+        """
+        state = self._state
+        if self._cull is None or state.version == self._version:
+            return False
+        if self._cull.stale(state.position):
+            return True
+        self._version = state.version
+        return False
 
     def candidate_table(self) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
         """Every sender's candidates as CSR ``(indptr, indices)``, after the tree saw the positions.

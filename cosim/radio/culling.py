@@ -61,13 +61,18 @@ class Neighbours:
         self._table: tuple[IntArray, IntArray] | None = None
         self.n_builds = 0
 
+    def stale(self, position: FloatArray) -> bool:
+        """Whether :meth:`refresh` at ``position`` would rebuild the tree (an agent left its margin)."""
+        built = self._built
+        if built is None:
+            return True
+        d = position - built
+        return float(np.max(np.einsum("ij,ij->i", d, d))) > self._margin2
+
     def refresh(self, position: FloatArray) -> None:
         """Call after the positions changed: rebuild if any agent left its margin."""
-        built = self._built
-        if built is not None:
-            d = position - built
-            if float(np.max(np.einsum("ij,ij->i", d, d))) <= self._margin2:
-                return
+        if not self.stale(position):
+            return
         self._built = position.copy()
         self._tree = cKDTree(self._built)
         self._cache.clear()

@@ -98,8 +98,7 @@ def _merge(I: Int64Array, R: Int8Array, f: int, marks: Int8Array) -> None:
         I[MARKED_ROW, f] = 1
         return
     for r in range(row.shape[0]):
-        if marks[r] > row[r]:
-            row[r] = marks[r]
+        row[r] = max(row[r], marks[r])  # unconditional stores vectorise; a conditional one does not
 
 
 @jit
@@ -161,16 +160,19 @@ def end(
     """
     cap, n = R.shape[1], R.shape[2]
     p_loss = F[cap, P_LOSS]
-    row, marks, marked = R[0, g], R[1, g], I[MARKED_ROW, g] != 0
-    for r in range(n):
-        o = _DELIVERED if status[r] == _FLYING else _DOWN
-        if row[r] == 0 and _BELOW > o:
-            o = _BELOW
-        if marked and marks[r] > o:
-            o = marks[r]
-        if o == _DELIVERED and p_loss > 0.0 and u[r] < p_loss:
-            o = _LOST
-        out[r] = o
+    row, marks = R[0, g], R[1, g]
+    # precedence is the order of the codes (DOWN > BUSY > BELOW > COLLIDED > DELIVERED): branch-free
+    # maxima, one loop per case, so that they vectorise (a data-dependent branch per receiver is ~20x slower)
+    down, below, none = np.int8(_DOWN), np.int8(_BELOW), np.int8(_DELIVERED)
+    if I[MARKED_ROW, g] != 0:
+        for r in range(n):
+            out[r] = max(max(down if status[r] != _FLYING else none, below if row[r] == 0 else none), marks[r])
+    else:
+        for r in range(n):
+            out[r] = max(down if status[r] != _FLYING else none, below if row[r] == 0 else none)
+    if p_loss > 0.0:
+        for r in range(n):
+            out[r] = _LOST if out[r] == _DELIVERED and u[r] < p_loss else out[r]
     out[I[SENDER_ROW, g]] = _SENDER
     n_on = I[N_ON_AIR, cap]
     k = 0
