@@ -23,7 +23,8 @@ GIT_TIMEOUT_S = 2.0
 UNKNOWN = "unknown"
 
 
-def collect(text: str, source: str, resolved_json: str, seed_entropy: int, argv: Sequence[str]) -> dict[str, str]:
+def collect(text: str, source: str, resolved_json: str, seed_entropy: int, argv: Sequence[str],
+            git: tuple[str, str] | None = None) -> dict[str, str]:
     """Provenance items of one run, every value a str.
 
     Parameters
@@ -33,6 +34,7 @@ def collect(text: str, source: str, resolved_json: str, seed_entropy: int, argv:
     resolved_json : the validated config with defaults, ``SimConfig.model_dump_json()``.
     seed_entropy : root seed entropy (may exceed 64 bits, hence stored as text).
     argv : the command line.
+    git : ``git_state()`` if the caller already has it (the runner asks git while it creates the file).
 
     Returns
     -------
@@ -41,7 +43,7 @@ def collect(text: str, source: str, resolved_json: str, seed_entropy: int, argv:
         seed_entropy, packages_json, git_commit, git_dirty, argv (JSON list),
         created_utc (ISO 8601, ``Z``).
     """
-    commit, dirty = git_state()
+    commit, dirty = git_state() if git is None else git
     return {
         "config_toml": text,
         "config_source": source,

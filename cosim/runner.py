@@ -14,6 +14,7 @@ import signal
 import tempfile
 import time
 from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -111,15 +112,19 @@ def run(loaded: LoadedConfig, out_dir: Path, *, force: bool = False, progress: b
     store_matrix = model.expected_frames() * len(model.ids) <= cfg.record.outcome_matrix_max_cells
     attrs = {**_root_attrs(cfg, entropy), **model.attrs()}
     part = final.with_name(final.name + ".part")
-    try:
-        recorder = Recorder(final, model.ids, model.variables(), store_outcome_matrix=store_matrix,
-                            root_attrs=attrs)
-    except OSError as exc:
-        raise OutputError(f"{part}: cannot create the result file ({_reason(exc)})") from None
+    # git runs in two subprocesses (~9 ms of wall time): let them run while the file is laid out
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        git = pool.submit(provenance.git_state)
+        try:
+            recorder = Recorder(final, model.ids, model.variables(), store_outcome_matrix=store_matrix,
+                                root_attrs=attrs)
+        except OSError as exc:
+            raise OutputError(f"{part}: cannot create the result file ({_reason(exc)})") from None
+        git_state = git.result()
     try:
         with recorder, _sigterm_as_interrupt():
             recorder.write_provenance(provenance.collect(
-                loaded.text, str(loaded.path), cfg.model_dump_json(), entropy, list(argv)))
+                loaded.text, str(loaded.path), cfg.model_dump_json(), entropy, list(argv), git_state))
             model.attach_recorder(recorder)
             if observe is not None:
                 observe(model, recorder)
