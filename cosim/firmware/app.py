@@ -101,19 +101,21 @@ class SwarmFirmware:
         self._k = cfg.oscillator.coupling_k
         self._couple_when_swarming = cfg.oscillator.coupling_from == CouplingStart.SWARMING
         self.dither_rngs = [stream(entropy, "firmware.dither", i) for i in range(n)]
-        self.omega = np.full(n, TWO_PI * cfg.oscillator.natural_frequency_hz)
-        self.theta0, self.theta_t = np.zeros(n), np.zeros(n)
-        self.tx_period = np.full(n, 1.0 / cfg.firmware.tx_rate_hz)
-        self.psi0, self.psi_t = np.zeros(n), np.zeros(n)
-        self.token = np.zeros(n, dtype=np.int64)  # a transmit timer is live while it carries its drone's token
-        self.last_sender = np.full(n, NO_SENDER, dtype=np.int64)
+        # The per-drone floats and ints are rows of two arrays (views: assign into them, never rebind),
+        # so that the swarm radio loop takes them as two kernel arguments (kernels.D_* order).
+        self.drone_floats, self.drone_ints = np.zeros((kernels.N_DRONE_FLOATS, n)), np.zeros((2, n), dtype=np.int64)
+        (self.theta0, self.theta_t, self.omega, self.swarm_from, self.last_heard, self.prev_heard, self.prev_fire,
+         self.last_fire, self.tx_period, self.psi0, self.psi_t, self.slot_s) = self.drone_floats
+        self.token, self.last_sender = self.drone_ints  # a transmit timer is live while it carries its drone's token
+        self.omega[:], self.tx_period[:] = TWO_PI * cfg.oscillator.natural_frequency_hz, 1.0 / cfg.firmware.tx_rate_hz
+        self.last_sender[:] = NO_SENDER
         self.payload_bytes = cfg.firmware.payload_bytes or PULSE_BYTES
         self._init_desync(n, entropy)
         sw = cfg.swarming
         self.smoother = DisplacementSmoother(sw.smoothing, n, 2, sw.smoothing_alpha, sw.smoothing_window)
         self.velocity_xy = np.zeros((n, 2))
         self.carrot_xy = np.zeros((n, 2))
-        self.swarm_from = np.full(n, np.inf)
+        self.swarm_from[:] = np.inf
         self.flight = FlightCommand(cfg, self.velocity_xy, self.carrot_xy, position_estimate, self.compiled)
         self.n_sent = 0
         self.kernel_params, self.kernel_variants = kernels.parameters(cfg, self.slotted is not None)
@@ -129,12 +131,9 @@ class SwarmFirmware:
             rngs = [stream(entropy, "firmware.reslot", i) for i in range(n)]
             self.slotted = SlottedDesync(self.tx_period, slots, fw.desync_nack_rounds, fw.desync_memory_periods,
                                          fw.desync_alpha, rngs)
-        self.last_fire = np.full(n, -np.inf)
-        self.prev_fire = np.full(n, -np.inf)
-        self.last_heard = np.full(n, -np.inf)
-        self.prev_heard = np.full(n, -np.inf)
+        self.last_fire[:] = self.prev_fire[:] = self.last_heard[:] = self.prev_heard[:] = -np.inf
         self.awaiting_next = np.zeros(n, dtype=bool)
-        self.slot_s = self.tx_period.copy()
+        self.slot_s[:] = self.tx_period
 
     # -- what the swarm radio loop (cosim.firmware.radio_loop) runs on ---------------
 

@@ -33,6 +33,10 @@ N_FLOAT_PARAMS = 11
 # phase rule applied only once swarming (1) or from switch-on (0)
 V_SCHEDULE, V_SMOOTHING, V_SETPOINT, V_WINDOW, V_COUPLE_WHEN_SWARMING = 0, 1, 2, 3, 4
 N_VARIANTS = 5
+# rows of SwarmFirmware.drone_floats
+D_THETA0, D_THETA_T, D_OMEGA, D_SWARM_FROM, D_LAST_HEARD, D_PREV_HEARD, D_PREV_FIRE, D_LAST_FIRE = range(8)
+D_TX_PERIOD, D_PSI0, D_PSI_T, D_SLOT_S = 8, 9, 10, 11
+N_DRONE_FLOATS = 12
 
 _SCHEDULE_CODE = {TxSchedule.PRIMARY_PHASE: 0, TxSchedule.PERIODIC_RANDOM: 1, TxSchedule.DUAL_PHASE: 2}
 _SLOTTED_CODE = 3  # dual_phase with the slotted rule: its bookkeeping is not in the kernel

@@ -137,25 +137,31 @@ def _arm(a: int, t: float, schedule: int, token: NDArray[np.int64], theta0: NDAr
 @jit
 def run(limit: float, t_wake: float, ht: NDArray[np.float64], hi: NDArray[np.int64], L: NDArray[np.int64],
         LF: NDArray[np.float64], F: NDArray[np.float64], I: NDArray[np.int64], R: NDArray[np.int8],
-        pos: NDArray[np.float64], status: NDArray[np.int8], indptr: NDArray[np.int64], indices: NDArray[np.int64],
-        loss: NDArray[np.float64], dither: NDArray[np.float64], dcur: NDArray[np.int64],
-        slot_f: NDArray[np.float64], slot_index: NDArray[np.int64], out_i: NDArray[np.int64],
-        out_f: NDArray[np.float64], out_o: NDArray[np.int8], token: NDArray[np.int64],
-        last_sender: NDArray[np.int64], theta0: NDArray[np.float64], theta_t: NDArray[np.float64],
-        omega: NDArray[np.float64], swarm_from: NDArray[np.float64], est: NDArray[np.float64],
+        pos: NDArray[np.float64], status: NDArray[np.int8], csr: NDArray[np.int64], loss: NDArray[np.float64],
+        dither: NDArray[np.float64], scratch: NDArray[np.int64], slot_f: NDArray[np.float64],
+        slot_index: NDArray[np.int64], out_i: NDArray[np.int64], out_f: NDArray[np.float64],
+        out_o: NDArray[np.int8], D: NDArray[np.float64], DI: NDArray[np.int64], est: NDArray[np.float64],
         value: NDArray[np.float64], gain: NDArray[np.float64], count: NDArray[np.int64], ring: NDArray[np.float64],
         velocity_xy: NDArray[np.float64], carrot_xy: NDArray[np.float64], awaiting_next: NDArray[np.bool_],
-        last_heard: NDArray[np.float64], prev_heard: NDArray[np.float64], prev_fire: NDArray[np.float64],
-        last_fire: NDArray[np.float64], tx_period: NDArray[np.float64], psi0: NDArray[np.float64],
-        psi_t: NDArray[np.float64], slot_s: NDArray[np.float64], p: NDArray[np.float64], v: NDArray[np.int64],
-        rearm: NDArray[np.intp], idx: NDArray[np.int64]) -> int:
+        p: NDArray[np.float64], v: NDArray[np.int64]) -> int:
     """Handle the heap's events while their time is ``< limit`` or ``== t_wake``; return a status.
 
     ``limit``: the time of the next event of the rest of the world, s; nothing
-    else touches the swarm before it. Frames that end go to the output block
+    else touches the swarm before it. ``csr``: every sender's candidate receivers,
+    ``indptr`` (n + 1) then ``indices`` (read only if ``L[L_CULLED]``). ``dither``
+    (n, m): post-fire delay uniforms, ``scratch`` (3, n) rows: delivered receivers,
+    drones to rearm, dither cursors. Frames that end go to the output block
     (``out_i`` rows index, sender, payload bytes; ``out_f`` rows t_request,
-    t_start, t_end; ``out_o`` outcome rows) at ``L[L_BLOCK_K]``.
+    t_start, t_end; ``out_o`` outcome rows) at ``L[L_BLOCK_K]``. ``D``, ``DI``:
+    the firmware's per-drone floats (rows ``kernels.D_*``) and ints (token, last sender).
     """
+    theta0, theta_t, omega, swarm_from = D[fk.D_THETA0], D[fk.D_THETA_T], D[fk.D_OMEGA], D[fk.D_SWARM_FROM]
+    last_heard, prev_heard = D[fk.D_LAST_HEARD], D[fk.D_PREV_HEARD]
+    prev_fire, last_fire = D[fk.D_PREV_FIRE], D[fk.D_LAST_FIRE]
+    tx_period, psi0, psi_t, slot_s = D[fk.D_TX_PERIOD], D[fk.D_PSI0], D[fk.D_PSI_T], D[fk.D_SLOT_S]
+    token, last_sender = DI[0], DI[1]
+    idx, rearm, dcur = scratch[0], scratch[1], scratch[2]
+    indptr, indices = csr[:status.shape[0] + 1], csr[status.shape[0] + 1:]
     n = status.shape[0]
     cap = R.shape[1]
     schedule = v[fk.V_SCHEDULE]

@@ -97,17 +97,17 @@ class RadioLoop:
         k = max(1, min(256, OUTCOME_BLOCK_CELLS // n))
         self._out_i, self._out_f = np.zeros((3, k), dtype=np.int64), np.zeros((3, k))
         self._out_o = np.zeros((k, n), dtype=np.int8)
-        self._dither, self._dcur = np.zeros((n, DITHER_BLOCK)), np.full(n, DITHER_BLOCK, dtype=np.int64)
+        self._dither = np.zeros((n, DITHER_BLOCK))
+        self._scratch = np.zeros((3, n), dtype=np.int64)  # delivered receivers, drones to rearm, dither cursors
+        self._dcur = self._scratch[2]
+        self._dcur[:] = DITHER_BLOCK
         self._loss = np.zeros((0, n))
-        self._indptr = self._indices = np.zeros(1, dtype=np.int64)
-        self._idx = np.zeros(n, dtype=np.int64)
+        self._csr = np.zeros(n + 1, dtype=np.int64)  # candidates: indptr then indices
         self._wake_at, self._wake_token = math.inf, 0
         self.n_calls = 0
         fw, sm = firmware, firmware.smoother
-        self._fw_args = (fw.token, fw.last_sender, fw.theta0, fw.theta_t, fw.omega, fw.swarm_from)
-        self._fw_args2 = (sm.value, sm.gain, sm.count, sm.ring, fw.velocity_xy, fw.carrot_xy, fw.awaiting_next,
-                          fw.last_heard, fw.prev_heard, fw.prev_fire, fw.last_fire, fw.tx_period, fw.psi0, fw.psi_t,
-                          fw.slot_s, fw.kernel_params, fw.kernel_variants, fw.rearm_buffer, self._idx)
+        self._fw_args = (sm.value, sm.gain, sm.count, sm.ring, fw.velocity_xy, fw.carrot_xy, fw.awaiting_next,
+                         fw.kernel_params, fw.kernel_variants)
 
     @property
     def pending(self) -> int:
@@ -150,9 +150,9 @@ class RadioLoop:
             self.n_calls += 1
             F, I, R = medium.slot_arrays
             status = lk.run(limit, now, self._ht, self._hi, L, self._LF, F, I, R, self._state.position,
-                            self._state.status, self._indptr, self._indices, self._loss, self._dither, self._dcur,
-                            self._slot_f, self._slot_index, self._out_i, self._out_f, self._out_o, *self._fw_args,
-                            est, *self._fw_args2)
+                            self._state.status, self._csr, self._loss, self._dither, self._scratch, self._slot_f,
+                            self._slot_index, self._out_i, self._out_f, self._out_o, fw.drone_floats,
+                            fw.drone_ints, est, *self._fw_args)
             if status == lk.DONE:
                 break
             self._provide(status)
@@ -172,7 +172,7 @@ class RadioLoop:
             self._dither[a] = self._fw.dither_rngs[a].random(DITHER_BLOCK)
             self._dcur[a] = 0
         elif status == lk.NEED_TREE:
-            self._indptr, self._indices = self._medium.candidate_table()
+            self._csr = np.concatenate(self._medium.candidate_table()).astype(np.int64, copy=False)
             self._L[lk.L_STALE] = 0
         elif status == lk.NEED_SLOTS:
             self._medium.grow_slots()
