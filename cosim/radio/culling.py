@@ -20,14 +20,17 @@ from cosim.state import FloatArray
 
 IntArray = NDArray[np.intp]
 
-AUTO_MIN_AGENTS = 4096
+AUTO_MIN_AGENTS = 1000
 """``culling = "auto"`` culls from this many agents on, when the swarm is wider than twice the range.
 
-Measured (radio-only, fixed density, drones creeping, loaded 2-vCPU host): a frame costs
-~40-55 us either way at N = 1000 and 3000 (the per-frame Python and the dense (n,) outcome
-vector dominate, not the range test), 136 us culled against 158 us dense at N = 10000.
-The compiled medium (World, kinematic, fixed density, loaded host) gave no clear gain either:
-1.89 vs 2.00 CPU-s at N = 1000 (3 s simulated) and 0.93 vs 0.88 at N = 300.
+Measured on the per-event path (radio-only, fixed density, drones creeping, loaded 2-vCPU host):
+a frame costs ~40-55 us either way at N = 1000 and 3000 (the per-frame Python and the dense (n,)
+outcome vector dominate, not the range test), 136 us culled against 158 us dense at N = 10000;
+the compiled medium (World, kinematic) gave 1.89 vs 2.00 CPU-s at N = 1000 (3 s simulated) and
+0.93 vs 0.88 at N = 300. With the swarm radio loop (World, range_limited_n100 at fixed density,
+6 s, best of 5, load ~2.5), where the unculled range test is most of what is left per frame:
+0.456 vs 0.623 CPU-s at N = 1000, 0.093 vs 0.111 at N = 300, and at N = 100 the tree costs more
+than it saves (0.023 vs 0.014, 3 s).
 """
 
 
