@@ -115,6 +115,12 @@ def test_a_frame_listener_keeps_the_per_event_path() -> None:
     assert world.attrs()["radio_loop"] == radio_loop.PER_EVENT
     world.run(1.0)
     assert world.radio_loop is None and world.n_frames > 0
+    looped = World(cfg, 1)
+    looped.run(0.5)
+    with pytest.raises(ValueError, match="subscribe before the first run"):
+        looped.medium.subscribe(lambda _f, _o: None)
+    with pytest.raises(ValueError, match="bypass"):
+        looped.medium.transmit(0, bytes(18))
     forced = World(cfg, 1, swarm_loop=True)
     forced.medium.subscribe(lambda _f, _o: None)
     with pytest.raises(ValueError, match="frame listener other than the firmware"):
@@ -132,7 +138,8 @@ def test_what_the_loop_does_not_cover_runs_per_event(sets: list[str], reason: st
     assert reason in str(radio_loop.why_not(world.medium, world.firmware))
     world.run(0.5)
     assert world.radio_loop is None and world.attrs()["radio_loop"] == radio_loop.PER_EVENT
-    assert radio_loop.why_not(World(cfg, 1, compiled=False).medium, World(cfg, 1, compiled=False).firmware)
+    numpy = World(cfg, 1, compiled=False)
+    assert radio_loop.why_not(numpy.medium, numpy.firmware) is not None
 
 
 EDGE_THETAS = [0.0, -0.0, 1e-300, -1e-300, math.pi, -math.pi, 2 * math.pi, -2 * math.pi, 2 * math.pi - 1e-16,

@@ -10,6 +10,13 @@ A drone acts only on what it hears: the pulse handler reads the decoded
 payload and the receiver's own estimate of its position, never another
 drone's state.
 
+The methods here are the per-event path: SimPy timers per transmission and
+a medium listener per frame. Where it applies, the World hands the timers and
+the frame ends to the swarm radio loop (:mod:`cosim.firmware.radio_loop`),
+which runs the same compiled kernels on these arrays between world events.
+The flight command (take-off, altitude hold, landing) is in
+:mod:`cosim.firmware.command`.
+
 Transmit schedules
 ------------------
 ``primary_phase``: send when theta wraps (synchronised drones then collide).

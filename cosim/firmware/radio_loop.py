@@ -86,6 +86,7 @@ class RadioLoop:
                  state: SwarmState) -> None:
         n = state.n_agents
         self._env, self._medium, self._fw, self._state = env, medium, firmware, state
+        medium.hand_over("swarm radio loop")
         cap = 4 * n + 64
         self._ht, self._hi = np.zeros(cap), np.zeros((4, cap), dtype=np.int64)
         L = self._L = np.zeros(lk.N_L, dtype=np.int64)
@@ -108,11 +109,6 @@ class RadioLoop:
         fw, sm = firmware, firmware.smoother
         self._fw_args = (sm.value, sm.gain, sm.count, sm.ring, fw.velocity_xy, fw.carrot_xy, fw.awaiting_next,
                          fw.kernel_params, fw.kernel_variants)
-
-    @property
-    def pending(self) -> int:
-        """Events in the heap (stale timers included)."""
-        return int(self._L[lk.L_SIZE])
 
     def push_timer(self, agent: int, token: int, t: float) -> None:
         """Arm ``agent``'s transmit timer for ``t`` (from a world event: start, join, set_frequency)."""

@@ -26,7 +26,7 @@ from simpy.events import Event, Timeout
 
 from cosim.config.models import RadioConfig
 from cosim.radio import kernels
-from cosim.radio.base import Frame, PhysicalBase
+from cosim.radio.base import Frame, FrameListener, PhysicalBase
 from cosim.radio.channel import squared_audible_range_m2
 from cosim.state import SwarmState
 
@@ -50,6 +50,7 @@ class CompiledMedium(PhysicalBase):
         self._F, self._I, self._R = kernels.empty_slots(
             INITIAL_SLOTS, self._n, squared_audible_range_m2(radio), self._ramp, self._loss)
         self._frames: list[Frame | None] = [None] * INITIAL_SLOTS
+        self._owner: str | None = None
 
     @property
     def n_overlaps(self) -> int:
@@ -118,8 +119,21 @@ class CompiledMedium(PhysicalBase):
         """Frames sent and ended by the swarm loop so far (the counters it took over)."""
         self._n_frames, self._n_ended = n_frames, n_ended
 
+    def hand_over(self, owner: str) -> None:
+        """From now on ``owner`` sends and ends every frame: :meth:`transmit` and :meth:`subscribe` refuse."""
+        self._owner = owner
+
+    def subscribe(self, listener: FrameListener) -> None:
+        """Add a frame listener (see :meth:`MediumBase.subscribe`); ValueError once a swarm loop ends the frames."""
+        if self._owner is not None:
+            raise ValueError(f"frames are ended by the {self._owner}, which has no frame listeners: subscribe "
+                             "before the first run (that keeps the per-event path) or use subscribe_block")
+        super().subscribe(listener)
+
     def transmit(self, sender: int, payload: bytes) -> Frame:
         """Start sending ``payload`` from ``sender`` now (see :meth:`PhysicalMedium.transmit`)."""
+        if self._owner is not None:
+            raise ValueError(f"frames are sent by the {self._owner}: transmit() would bypass it")
         frame = self._new_frame(sender, payload)
         state, sender, now, deaf = self._state, frame.sender, frame.t_request, self._deaf[len(frame.payload)]
         cand = _EVERYONE if self._cull is None else self._candidates(sender)
