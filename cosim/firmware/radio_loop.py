@@ -98,6 +98,7 @@ class RadioLoop:
         k = max(1, min(256, OUTCOME_BLOCK_CELLS // n))
         self._out_i, self._out_f = np.zeros((3, k), dtype=np.int64), np.zeros((3, k))
         self._out_o = np.zeros((k, n), dtype=np.int8)
+        self._blocks: dict[int, FrameBlock] = {}
         self._dither = np.zeros((n, DITHER_BLOCK))
         self._scratch = np.zeros((3, n), dtype=np.int64)  # delivered receivers, drones to rearm, dither cursors
         self._dcur = self._scratch[2]
@@ -192,9 +193,12 @@ class RadioLoop:
         k = int(self._L[lk.L_BLOCK_K])
         if k == 0:
             return
-        oi, of = self._out_i, self._out_f
-        self._medium.report_block(FrameBlock(oi[0, :k], oi[1, :k], of[0, :k], of[1, :k], of[2, :k], oi[2, :k],
-                                             self._out_o[:k]))
+        block = self._blocks.get(k)
+        if block is None:  # views of the output arrays, k frames long, made once per k
+            oi, of = self._out_i, self._out_f
+            block = FrameBlock(oi[0, :k], oi[1, :k], of[0, :k], of[1, :k], of[2, :k], oi[2, :k], self._out_o[:k])
+            self._blocks[k] = block
+        self._medium.report_block(block)
         self._L[lk.L_BLOCK_K] = 0
 
 
