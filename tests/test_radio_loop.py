@@ -73,8 +73,11 @@ def test_swarm_loop_equals_the_per_event_path(name: str) -> None:
     cfg = load_config(CONFIGS / config, [f"duration_s={duration}", *sets]).config
     worlds = {loop: World(cfg, 7, compiled=True, swarm_loop=loop) for loop in (False, True)}
     frames = {loop: _frames(w) for loop, w in worlds.items()}
-    for world in worlds.values():
+    samples: dict[bool, list[bytes]] = {False: [], True: []}
+    for loop, world in worlds.items():  # what a recorder samples between the loop's calls
+        world.add_sampler(20.0, lambda t, v, k=loop: samples[k].append(b"".join(a.tobytes() for a in v.values())))
         world.run(duration)
+    assert samples[True] == samples[False] and len(samples[True]) == round(20 * duration)
     reference, loop = worlds[False], worlds[True]
     assert reference.radio_loop is None and loop.radio_loop is not None
     assert reference.attrs()["radio_loop"] == radio_loop.PER_EVENT and loop.attrs()["radio_loop"] == radio_loop.SWARM
