@@ -40,6 +40,8 @@ from cosim.radio.outcomes import HEARD, Outcome
 
 MAX_DENSE_AGENTS = 4096
 CHUNK_ROWS = 4096
+ROW_PASSES = 8
+"""Most frames of one sender in a block counted by whole rows (:meth:`_Window.add_rows`); more go cell by cell."""
 _BELOW = int(Outcome.BELOW_SENSITIVITY)
 _DELIVERED = int(Outcome.DELIVERED)
 _UNCOUNTED = tuple(int(o) for o in Outcome if o not in HEARD and o not in (Outcome.SENDER, Outcome.BELOW_SENSITIVITY))
@@ -97,17 +99,19 @@ class LinkLog:
             return
         window = np.floor(tx_start / self._window_s).astype(np.int64)
         first, last = int(window.min()), int(window.max())
+        dense = cells is None and np.count_nonzero(codes != _BELOW) > codes.size // 4
         # windows from the block's frames, not its cells: at scale a block lies in one or two windows
-        windows = [first] if first == last else np.unique(window).tolist()
-        if cells is None and np.count_nonzero(codes != _BELOW) > codes.size // 4:
-            # one collision domain: whole rows summed per sender, no cell ever located
-            for w in windows:
-                at = slice(None) if first == last else window == w
-                self._window(w).add_rows(sender[at], codes[at])
-        else:
-            if cells is None:
-                cells = np.flatnonzero(codes.ravel() != _BELOW)
-            for w, heard, delivered in self._cell_groups(window, windows, sender, codes, cells):
+        for w in [first] if first == last else np.unique(window).tolist():
+            if first != last:
+                at = window == w
+                sender_w, codes_w, cells = sender[at], codes[at], None
+            else:
+                sender_w, codes_w = sender, codes
+            if dense and np.bincount(sender_w).max() <= ROW_PASSES:  # one collision domain, many senders
+                self._window(w).add_rows(sender_w, codes_w)
+                continue
+            heard, delivered = self._cell_keys(sender_w, codes_w, cells)
+            if heard.size:
                 self._window(w).add(heard, delivered)
         # frames end in order and last at most milliseconds: a window two behind the oldest is complete
         self.close(before=first - 1)
@@ -117,22 +121,20 @@ class LinkLog:
             self._open[w] = _Window(self._n)
         return self._open[w]
 
-    def _cell_groups(
-        self, window: NDArray[np.int64], windows: list[int], sender: NDArray[np.int32],
-        codes: NDArray[np.int8], cells: NDArray[np.intp],
-    ) -> list[tuple[int, NDArray[np.int64], NDArray[np.int64]]]:
-        """Per window: the keys (sender * n + receiver) of the heard and of the delivered cells among ``cells``."""
+    def _cell_keys(
+        self, sender: NDArray[np.int32], codes: NDArray[np.int8], cells: NDArray[np.intp] | None
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """Keys (sender * n + receiver) of the heard and of the delivered cells of ``codes``, shape (k, n)."""
         n = self._n
-        code = codes.ravel()[cells]
+        flat = codes.ravel()
+        if cells is None:
+            cells = np.flatnonzero(flat != _BELOW)
+        code = flat[cells]
         for o in _UNCOUNTED:  # receiver busy, down or on another channel: no link in this frame
             cells, code = cells[code != o], code[code != o]
         frame_i = cells // n
         key = sender.astype(np.int64)[frame_i] * n + (cells - frame_i * n)
-        delivered = code == _DELIVERED
-        if len(windows) == 1:
-            return [(windows[0], key, key[delivered])] if key.size else []
-        cell_window = window[frame_i]
-        return [(w, key[at], key[at & delivered]) for w in windows if (at := cell_window == w).any()]
+        return key, key[code == _DELIVERED]
 
     def close(self, before: float = math.inf) -> None:
         """Close the windows with index below ``before`` and write their whole chunks; all rows by default."""
@@ -183,8 +185,9 @@ class _Window:
 
         Rows are added to the (n, n) counts in passes of at most one row per
         sender (a fancy-indexed ``+=`` adds a repeated index once), as many as
-        the most frames one sender has in the block: a few. ``np.add.reduceat``
-        over the sender groups was 7x slower.
+        the most frames one sender has in the block: the caller sends blocks
+        with at most :data:`ROW_PASSES`. ``np.add.reduceat`` over the sender
+        groups was 7x slower, a cumulative sum along the frames 5x.
         """
         order = np.argsort(sender, kind="stable")
         sorted_sender, rows = sender[order], codes[order]

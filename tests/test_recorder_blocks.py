@@ -35,11 +35,13 @@ def make(path: Path, rows: int = 7) -> Recorder:
     return Recorder(path, IDS, VARIABLES, store_outcome_matrix=True, root_attrs={}, flush_rows=rows)
 
 
-def random_frames(rng: np.random.Generator, k: int, n: int = 5, density: float = 0.6) -> tuple[np.ndarray, ...]:
-    """k frames in end order: starts, ends, senders (int64), payloads (int64), codes (k, n) int8."""
+def random_frames(rng: np.random.Generator, k: int, n: int = 5, density: float = 0.6,
+                  senders: int | None = None) -> tuple[np.ndarray, ...]:
+    """k frames in end order from ``senders`` (all n by default) of n agents: starts, ends, senders (int64),
+    payloads (int64), codes (k, n) int8."""
     start = np.sort(rng.uniform(0.0, 3.0, k))
     end = start + rng.uniform(1e-4, 1e-3, k)
-    sender = rng.integers(0, n, k)
+    sender = rng.integers(0, n if senders is None else senders, k)
     payload = rng.integers(0, 61, k)
     codes = np.where(rng.random((k, n)) < density, rng.choice([0, 1, 3, 4, 5, 7, 8], size=(k, n)), BELOW)
     codes = codes.astype(np.int8)
@@ -210,7 +212,8 @@ class ReferenceLinkLog(LinkLog):
 @pytest.mark.parametrize("max_rows", [5_000_000, 700])
 def test_link_table_equals_the_np_unique_implementation(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch, max_rows: int) -> None:
-    """Sparse and dense blocks over 0.05 s windows (blocks straddle them), 16-row chunks: same datasets and attrs.
+    """Sparse and dense blocks, of many or of two senders, over 0.05 s windows (blocks straddle them), 16-row
+    chunks: same datasets and attrs.
 
     With ``max_rows`` = 700 the table is truncated, at the same window in both.
     """
@@ -228,7 +231,9 @@ def test_link_table_equals_the_np_unique_implementation(
             "old": ReferenceLinkLog(files["old"].create_group("radio"), n, 0.05, max_rows)}
     for _ in range(60):
         k = int(rng.integers(1, 80))
-        start, _end, sender, _payload, codes = random_frames(rng, k, n=n, density=float(rng.choice([0.05, 0.9])))
+        few = int(rng.choice([2, n, n]))  # 2 senders: more than ROW_PASSES frames each, counted cell by cell
+        start, _end, sender, _payload, codes = random_frames(rng, k, n=n, density=float(rng.choice([0.05, 0.9])),
+                                                             senders=few)
         start = t0 + start / 3.0 * rng.uniform(0.01, 0.2)  # 1 to 4 windows per block
         t0 = float(start[-1])
         for log in logs.values():
@@ -237,7 +242,8 @@ def test_link_table_equals_the_np_unique_implementation(
         log.close()
         f.close()
     assert logs["new"].counted == logs["old"].counted > 0
-    assert paths["add_rows"] > 5 and paths["add"] > 5  # dense blocks (new log only) and cell keys (both) ran
+    least = 5 if max_rows > 700 else 1  # truncation stops counting early
+    assert paths["add_rows"] >= least and paths["add"] >= least  # dense blocks (new log only) and cell keys (both)
     assert_same_files(tmp_path / "new.h5", tmp_path / "old.h5")
     with h5py.File(tmp_path / "new.h5", "r") as f:
         truncated = str(f["radio"].attrs["link_table"]).startswith("truncated")
