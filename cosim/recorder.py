@@ -5,8 +5,12 @@ The file is netCDF-4 compatible through plain h5py dimension scales, so that
 ``time``), ``group="radio"`` (one row per transmitted frame) and
 ``group="events"`` without warnings. Every group carries its own scales.
 
-Data are buffered in NumPy blocks of ``flush_rows`` rows and appended block by
-block (resize + slice assignment, then ``File.flush``), so a killed run still
+Models hand over samples either as a dict (:meth:`Recorder.sample`, checked)
+or by writing in place into the next buffer row (:meth:`Recorder.next_row`,
+:meth:`Recorder.commit_row`: the world's path, no copies but one), and frames
+one at a time (:meth:`Recorder.frame`) or in blocks (:meth:`Recorder.frames`,
+validated as arrays). Data are buffered in NumPy blocks of ``flush_rows`` rows
+and appended block by block (extent + hyperslab write, then ``File.flush``), so a killed run still
 leaves everything up to the last block on disk (the link table, less than one
 of its chunks behind: :mod:`cosim.h5links`). HDF5's raw-data chunk cache is
 off and its metadata cache has a fixed size (:func:`cosim.h5layout.fix_metadata_cache`),
@@ -158,6 +162,7 @@ class Recorder:
             if type(arr) is not np.ndarray:
                 arr = np.asarray(arr)
             if arr.shape != shape or arr.dtype.kind not in kinds:
+                self._row_t = None  # the row is not recorded
                 expected = f"shape {shape} of {buf.dtype}"
                 raise ValueError(f"variable {name!r}: expected {expected}, got shape {arr.shape} of {arr.dtype}")
             buf[i] = arr
@@ -205,6 +210,7 @@ class Recorder:
         return self._ns
 
     def _bad_names(self, values: Mapping[str, Any]) -> None:
+        self._row_t = None  # the row is not recorded
         missing = sorted(set(self._names) - set(values))
         extra = sorted(set(values) - set(self._names))
         raise ValueError(f"sample() variables do not match: missing {missing}, unknown {extra}")

@@ -168,6 +168,11 @@ def test_row_views_share_one_block_per_dtype_and_catch_non_finite(tmp_path: Path
     rec.commit_row()
     with pytest.raises(RuntimeError, match="without a row"):
         rec.commit_row()
+    with pytest.raises(ValueError, match="missing"):
+        rec.sample(2.0, {"phase": np.zeros(5)})
+    with pytest.raises(RuntimeError, match="without a row"):  # a refused sample leaves no row to commit
+        rec.commit_row()
+    assert rec.n_samples == 1
     with pytest.raises(ValueError, match=r"t=0\.5 after t=1\.0"):
         rec.next_row(0.5)
     rec.abort("failed", "test")
