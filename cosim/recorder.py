@@ -35,6 +35,7 @@ import cosim
 from cosim import h5layout as h5
 from cosim.h5frames import FrameLog
 from cosim.h5layout import Variable
+from cosim.h5samples import SampleLog
 from cosim.radio.outcomes import N_OUTCOMES
 
 __all__ = ["SCHEMA_VERSION", "Recorder", "Variable"]
@@ -44,7 +45,6 @@ SCHEMA_VERSION = 1
 
 RESERVED_ROOT_ATTRS = frozenset({"status", "created_utc", "finished_utc", "error_message"})
 END_STATUSES = frozenset({"interrupted", "failed"})
-AXES = ("x", "y", "z")
 
 
 class Recorder:
@@ -105,7 +105,8 @@ class Recorder:
             h5.set_attrs(self._file, attrs)
             self._file.attrs["status"] = "running"
             self._file.attrs["created_utc"] = h5.now_utc()
-            self._init_samples()
+            self._samples = SampleLog(self._file, self._agent_ids, self._variables, flush_rows)
+            self._t_buf, self._bufs = self._samples.t_buf, self._samples.bufs  # for benchmarks/soak.py's byte count
             self._frames = FrameLog(self._file, self._agent_ids, store_outcome_matrix, flush_rows, links)
             self._events = h5.EventLog(self._file, self._agent_ids, flush_rows)
             # the chunk indexes grow with the data; only their last nodes are needed for appending
@@ -117,33 +118,6 @@ class Recorder:
 
     # -- sampled state ---------------------------------------------------
 
-    def _init_samples(self) -> None:
-        f, rows = self._file, self._rows
-        sizes = {"agent": self._n, "axis": len(AXES)}
-        shapes = [tuple(sizes[d] for d in v.dims) for v in self._variables]
-        row_bytes = [int(np.prod(s)) * np.dtype(v.dtype).itemsize for v, s in zip(self._variables, shapes)]
-        # h5py advice: chunks of 10 KiB..1 MiB; the buffer block is the natural chunk unless too big.
-        chunk = max(1, min(rows, 2**20 // max(row_bytes, default=8)))
-        self._time = h5.make_scale(f, "time", dtype="f8", units="s", unlimited=True, chunk=chunk)
-        self._time.attrs["long_name"] = "simulation time"
-        scales = {"agent": h5.make_scale(f, "agent", h5.str_array(self._agent_ids))}
-        scales["axis"] = h5.make_scale(f, "axis", h5.str_array(AXES))
-        self._t_buf = np.empty(rows)
-        self._bufs, self._float_blocks = _row_buffers(self._variables, shapes, rows)
-        self._dsets: dict[str, h5py.Dataset] = {}
-        self._slots: list[tuple[str, NDArray[Any], tuple[int, ...], str]] = []
-        for v, shape in zip(self._variables, shapes):
-            dset = h5.make_var(f, v.name, [self._time, *(scales[d] for d in v.dims)], dtype=v.dtype, chunk=chunk)
-            h5.set_attrs(dset, h5.variable_attrs(v))
-            self._dsets[v.name] = dset
-            # dtype kinds accepted without loss of meaning: no float into an integer variable
-            kinds = "biuf" if np.dtype(v.dtype).kind == "f" else "biu"
-            self._slots.append((v.name, self._bufs[v.name], shape, kinds))
-        self._names = self._bufs.keys()
-        self._ns = self._ns_written = 0  # rows in the buffer, rows in the file
-        self._last_t = -np.inf
-        self._row_t: float | None = None  # time of the row handed out by next_row(), until committed
-
     def sample(self, t: float, values: Mapping[str, NDArray[Any]]) -> None:
         """Record one row of every variable at simulation time ``t`` (seconds).
 
@@ -154,19 +128,9 @@ class Recorder:
             value of an incompatible kind (float into an integer variable),
             or if ``t`` is smaller than the previous sample time.
         """
-        i = self._start_row(t)
-        if values.keys() != self._names:
-            self._bad_names(values)
-        for name, buf, shape, kinds in self._slots:
-            arr = values[name]
-            if type(arr) is not np.ndarray:
-                arr = np.asarray(arr)
-            if arr.shape != shape or arr.dtype.kind not in kinds:
-                self._row_t = None  # the row is not recorded
-                expected = f"shape {shape} of {buf.dtype}"
-                raise ValueError(f"variable {name!r}: expected {expected}, got shape {arr.shape} of {arr.dtype}")
-            buf[i] = arr
-        self.commit_row()
+        self._check_open()
+        if self._samples.sample(t, values):
+            self._file.flush()
 
     def next_row(self, t: float) -> dict[str, NDArray[Any]]:
         """Views of the buffer row that :meth:`commit_row` records at ``t``, one per variable.
@@ -181,46 +145,17 @@ class Recorder:
         ValueError
             If ``t`` is smaller than the previous sample time.
         """
-        i = self._start_row(t)
-        return {name: buf[i] for name, buf in self._bufs.items()}
+        self._check_open()
+        return self._samples.next_row(t)
 
     def row_is_finite(self) -> bool:
         """Whether every float of the row handed out by :meth:`next_row` is finite (one test per float dtype)."""
-        i = self._ns
-        return all(bool(np.isfinite(block[i]).all()) for block in self._float_blocks)
+        return self._samples.row_is_finite()
 
     def commit_row(self) -> None:
-        """Record the row handed out by :meth:`next_row` (or filled by :meth:`sample`)."""
-        t = self._row_t
-        if t is None:
-            raise RuntimeError("commit_row() without a row handed out by next_row()")
-        i = self._ns
-        self._t_buf[i] = t
-        self._last_t, self._row_t = t, None
-        self._ns = i + 1
-        if self._ns == self._rows:
-            self._flush_samples()
+        """Record the row handed out by :meth:`next_row` (RuntimeError if none is)."""
+        if self._samples.commit_row():
             self._file.flush()
-
-    def _start_row(self, t: float) -> int:
-        self._check_open()
-        if not t >= self._last_t:
-            raise ValueError(f"sample time must be non-decreasing, got t={t!r} after t={self._last_t!r}")
-        self._row_t = t
-        return self._ns
-
-    def _bad_names(self, values: Mapping[str, Any]) -> None:
-        self._row_t = None  # the row is not recorded
-        missing = sorted(set(self._names) - set(values))
-        extra = sorted(set(values) - set(self._names))
-        raise ValueError(f"sample() variables do not match: missing {missing}, unknown {extra}")
-
-    def _flush_samples(self) -> None:
-        k, n0 = self._ns, self._ns_written
-        if k == 0:
-            return
-        h5.append([(self._time, self._t_buf[:k]), *((self._dsets[n], buf[:k]) for n, buf in self._bufs.items())], n0)
-        self._ns_written, self._ns = n0 + k, 0
 
     # -- frames and events -------------------------------------------------
 
@@ -310,7 +245,7 @@ class Recorder:
     @property
     def n_samples(self) -> int:
         """Sample rows recorded so far."""
-        return self._ns_written + self._ns
+        return self._samples.written + self._samples.k
 
     @property
     def n_frames(self) -> int:
@@ -331,7 +266,7 @@ class Recorder:
     def flush(self) -> None:
         """Write every buffered row and flush HDF5 to disk."""
         self._check_open()
-        self._flush_samples()
+        self._samples.flush()
         self._frames.flush()
         self._events.flush()
         self._file.flush()
@@ -446,25 +381,3 @@ def _root_attrs(attrs: Mapping[str, Any], allow_schema: bool = True) -> dict[str
     return out
 
 
-
-def _row_buffers(
-    variables: Sequence[Variable], shapes: Sequence[tuple[int, ...]], rows: int
-) -> tuple[dict[str, NDArray[Any]], list[NDArray[Any]]]:
-    """Per-variable buffers, shape (rows, *shape), each a view of its columns in one block per dtype.
-
-    With one block per dtype, one row of every float variable is one
-    contiguous array: a sample's finiteness is one ``np.isfinite`` call.
-    Returns the buffers by name and the float blocks.
-    """
-    widths: dict[np.dtype[Any], int] = {}
-    offsets = []
-    for v, shape in zip(variables, shapes):
-        dtype = np.dtype(v.dtype)
-        offsets.append(widths.get(dtype, 0))
-        widths[dtype] = offsets[-1] + int(np.prod(shape))
-    blocks = {dtype: np.empty((rows, width), dtype=dtype) for dtype, width in widths.items()}
-    bufs = {}
-    for v, shape, offset in zip(variables, shapes, offsets):
-        columns = blocks[np.dtype(v.dtype)][:, offset : offset + int(np.prod(shape))]
-        bufs[v.name] = columns.reshape((rows, *shape))  # a view: the columns are contiguous within a row
-    return bufs, [b for dtype, b in blocks.items() if dtype.kind == "f"]

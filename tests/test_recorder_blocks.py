@@ -152,7 +152,7 @@ def test_next_row_and_commit_write_what_sample_writes(tmp_path: Path) -> None:
 def test_row_views_share_one_block_per_dtype_and_catch_non_finite(tmp_path: Path) -> None:
     """The float variables of a row are one block's row; a NaN or inf in any makes row_is_finite False."""
     rec = make(tmp_path / "x.h5")
-    (floats,) = rec._float_blocks  # the recorder's own buffers; read-only use
+    (floats,) = rec._samples.float_blocks  # the recorder's own buffers; read-only use
     for name in ("position", "phase"):
         for bad in (np.nan, np.inf, -np.inf):
             view = rec.next_row(1.0)
