@@ -84,7 +84,10 @@ class SampleLog:
     def row_is_finite(self) -> bool:
         """Whether every float of the row handed out by :meth:`next_row` is finite (one test per float dtype)."""
         i = self.k
-        return all(bool(np.isfinite(block[i]).all()) for block in self.float_blocks)
+        for block in self.float_blocks:
+            if not np.isfinite(block[i]).all():
+                return False
+        return True
 
     def commit_row(self) -> bool:
         """Record the row handed out by :meth:`next_row`; return True if a block was written."""
