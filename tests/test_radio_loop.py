@@ -38,6 +38,11 @@ RUNS = {
     "culled_moving": ([*CULLED, "radio.loss_probability=0.1"], 3.0),
     # 120 drones in one domain at 100 Hz: more than 16 frames on air (the slot table grows), loss blocks
     # of 136 rows run out, every drone's dither block of 64 runs out
+    "slotted_rule": (["firmware.desync_rule=slotted", EVENTS, "radio.loss_probability=0.05"], 6.0),
+    # near the 94 slots at 250 kbit/s, lossy, drifting: re-slots, conflicts and spreading all happen
+    "slotted_saturated": (["firmware.desync_rule=slotted", "formation.kind=grid", "formation.count=80",
+                           "radio.data_rate=250K", "oscillator.clock_drift_ppm=20.0", "radio.loss_probability=0.05",
+                           EVENTS], 3.0),
     # quadrotor + Lighthouse EKF: the firmware reads its estimate, a strided view, and drones may crash
     "full_fidelity": (["config=n5_quincunx_quadrotor.toml", EVENTS], 3.0),
     "refills_and_growth": (["formation.kind=grid", "formation.count=120", "firmware.tx_rate_hz=100.0",
@@ -60,9 +65,12 @@ def _state(world: World) -> dict[str, np.ndarray]:
     fw, s = world.firmware, world.state
     names = ("theta0", "theta_t", "psi0", "psi_t", "omega", "velocity_xy", "carrot_xy", "slot_s", "last_heard",
              "prev_heard", "last_fire", "prev_fire", "awaiting_next", "last_sender", "token")
+    sl = fw.slotted
+    slotted = {} if sl is None else {"heard": sl.heard, "next_fire": sl.next_fire, "target": sl.target,
+                                     "nacks": sl.nacks, "uniform": sl.uniform, "n_reslots": np.array(sl.n_reslots)}
     return {**{k: getattr(fw, k) for k in names}, "smoothed": fw.smoother.value, "count": fw.smoother.count,
             "position": s.position, "velocity": s.velocity, "status": s.status,
-            "theta": fw.theta(world.now), "psi": fw.psi(world.now)}
+            "theta": fw.theta(world.now), "psi": fw.psi(world.now), **slotted}
 
 
 @pytest.mark.parametrize("name", sorted(RUNS))
@@ -92,6 +100,8 @@ def test_swarm_loop_equals_the_per_event_path(name: str) -> None:
     assert isinstance(medium, CompiledMedium)
     if name == "culled_moving":
         assert medium.culled and medium.n_tree_builds == reference.medium.n_tree_builds > 2
+    if name == "slotted_saturated":
+        assert loop.firmware.slotted is not None and loop.firmware.slotted.n_reslots > 20
     if name == "refills_and_growth":
         assert medium.slot_arrays[2].shape[1] > 16 and reference.firmware.n_sent > 120 * 64
         assert medium.slot_arrays[2].shape[1] == reference.medium.slot_arrays[2].shape[1]
@@ -131,7 +141,6 @@ def test_a_frame_listener_keeps_the_per_event_path() -> None:
 
 
 @pytest.mark.parametrize("sets, reason", [
-    (["firmware.desync_rule=slotted"], "slotted"),
     (["radio.medium=ideal"], "IdealMedium"),
     (["radio.shadowing_sigma_db=2.0"], "FidelityMedium"),
 ])

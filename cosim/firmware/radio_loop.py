@@ -22,11 +22,14 @@ t = 0 arm their first timers from that world event, as on the per-event path.
 **Scope.** The loop serves the compiled physical medium
 (:class:`~cosim.radio.compiled.CompiledMedium`, culled or not) with the
 compiled firmware's ``primary_phase``, ``periodic_random`` and ``dual_phase``
-midpoint schedules. Frames go to the medium's block listeners, a block per
-call. Anything else takes the per-event path (:func:`why_not` says why): the
-NumPy paths, the fidelity and ideal media, the slotted desync rule, and a
-frame listener other than the firmware's (a frame listener expects to run at
-the frame's end, inside the kernel's time).
+schedules, both desync rules. (Under the slotted rule a timer that re-slots
+instead of sending may still refresh the k-d tree or grow the medium's slot
+table, a frame earlier than the per-event path would; the outcomes are the
+same.) Frames go to the medium's block listeners, a block per call. Anything
+else takes the per-event path (:func:`why_not` says why): the NumPy paths,
+the fidelity and ideal media, and a frame listener other than the
+firmware's (a frame listener expects to run at the frame's end, inside the
+kernel's time).
 """
 
 from __future__ import annotations
@@ -60,8 +63,6 @@ def why_not(medium: object, firmware: SwarmFirmware) -> str | None:
         return f"the medium is {type(medium).__name__}, not the compiled physical medium"
     if not firmware.compiled:
         return "the firmware runs its NumPy reference"
-    if firmware.slotted is not None:
-        return "the slotted desync rule is not in the loop"
     if medium.frame_listeners != (firmware.on_frame,):
         return "a frame listener other than the firmware's is subscribed"
     if firmware.state.n_agents > MAX_AGENTS:
@@ -94,7 +95,7 @@ class RadioLoop:
         L[lk.L_PAYLOAD], L[lk.L_N_FRAMES], L[lk.L_N_ENDED] = firmware.payload_bytes, medium.n_frames, medium.n_ended
         self._LF = np.array([medium.deaf_s(firmware.payload_bytes), firmware.cfg.firmware.desync_dither_fraction])
         slots = medium.slot_arrays[2].shape[1]
-        self._slot_f, self._slot_index = np.zeros((slots, 3)), np.zeros(slots, dtype=np.int64)
+        self._slot_f, self._slot_i = np.zeros((slots, 3)), np.zeros((slots, 2), dtype=np.int64)
         k = max(1, min(256, OUTCOME_BLOCK_CELLS // n))
         self._out_i, self._out_f = np.zeros((3, k), dtype=np.int64), np.zeros((3, k))
         self._out_o = np.zeros((k, n), dtype=np.int8)
@@ -107,9 +108,14 @@ class RadioLoop:
         self._csr = np.zeros(n + 1, dtype=np.int64)  # candidates: indptr then indices
         self._wake_at, self._wake_token = math.inf, 0
         self.n_calls = 0
-        fw, sm = firmware, firmware.smoother
-        self._fw_args = (sm.value, sm.gain, sm.count, sm.ring, fw.velocity_xy, fw.carrot_xy, fw.awaiting_next,
-                         fw.kernel_params, fw.kernel_variants)
+        fw, sm, sl = firmware, firmware.smoother, firmware.slotted
+        self._fw_args: tuple[np.ndarray, ...] = (sm.value, sm.gain, sm.count, sm.ring, fw.velocity_xy, fw.carrot_xy,
+                                                 fw.awaiting_next, fw.kernel_params, fw.kernel_variants)
+        self._run = lk.run
+        if sl is not None:  # the slotted rule's state goes in too
+            self._run = lk.run_slotted
+            self._fw_args += (sl.heard, sl.period_s, sl.last_fire, sl.target, sl.next_fire, sl.awaiting, sl.nacks,
+                              sl.uniform, sl.n_used, sl.packed_ints, sl.packed_floats, sl.occupied)
 
     def push_timer(self, agent: int, token: int, t: float) -> None:
         """Arm ``agent``'s transmit timer for ``t`` (from a world event: start, join, set_frequency)."""
@@ -146,15 +152,18 @@ class RadioLoop:
         while True:
             self.n_calls += 1
             F, I, R = medium.slot_arrays
-            status = lk.run(limit, now, self._ht, self._hi, L, self._LF, F, I, R, self._state.position,
-                            self._state.status, self._csr, self._loss, self._dither, self._scratch, self._slot_f,
-                            self._slot_index, self._out_i, self._out_f, self._out_o, fw.drone_floats,
-                            fw.drone_ints, est, *self._fw_args)
+            status = self._run(limit, now, self._ht, self._hi, L, self._LF, F, I, R, self._state.position,
+                               self._state.status, self._csr, self._loss, self._dither, self._scratch, self._slot_f,
+                               self._slot_i, self._out_i, self._out_f, self._out_o, fw.drone_floats,
+                               fw.drone_ints, est, *self._fw_args)
             if status == lk.DONE:
                 break
             self._provide(status)
         self._flush()
         medium.count_ended_elsewhere(int(L[lk.L_N_FRAMES]), int(L[lk.L_N_ENDED]))
+        if fw.slotted is not None:
+            fw.slotted.n_reslots += int(L[lk.L_RESLOTS])
+            L[lk.L_RESLOTS] = 0
         fw.n_sent += int(L[lk.L_N_FRAMES] - sent)
 
     def _provide(self, status: int) -> None:
@@ -175,7 +184,12 @@ class RadioLoop:
             self._medium.grow_slots()
             slots = self._medium.slot_arrays[2].shape[1]
             self._slot_f = _grown(self._slot_f, slots)
-            self._slot_index = _grown(self._slot_index, slots)
+            self._slot_i = _grown(self._slot_i, slots)
+        elif status == lk.NEED_RESLOT_DRAWS:
+            sl = self._fw.slotted
+            assert sl is not None
+            sl.refill(np.flatnonzero(sl.n_used))
+            self._L[lk.L_REFILL] = 0
         elif status == lk.NEED_HEAP:
             self._grow_heap()
         else:  # pragma: no cover - a status the kernel does not return
