@@ -120,6 +120,21 @@ def test_same_seed_same_numbers() -> None:
     assert runs[0] == runs[1]
 
 
+def test_a_run_in_pieces_is_the_run_in_one() -> None:
+    """Stopping and resuming (zero-length pieces too) leaves the loop's heap and wake-ups consistent."""
+    cfg = load_config(CONFIGS / "n5_quincunx.toml", ["duration_s=4.0", "radio.loss_probability=0.1"]).config
+
+    def run(loop: bool, pieces: list[float]) -> tuple[object, ...]:
+        world = World(cfg, 3, swarm_loop=loop)
+        rows = _frames(world)
+        for until in pieces:
+            world.run(until)
+        return rows, world.firmware.theta0.tobytes(), world.state.position.tobytes()
+
+    reference = run(False, [4.0])
+    assert run(True, [0.0, 0.0, 1.0, 2.5, 2.5, 3.33333, 4.0]) == reference == run(True, [4.0])
+
+
 def test_a_frame_listener_keeps_the_per_event_path() -> None:
     cfg = load_config(CONFIGS / "n5_quincunx.toml", ["duration_s=1.0"]).config
     world = World(cfg, 1)
