@@ -107,7 +107,9 @@ class SwarmFirmware:
         self._schedule = cfg.firmware.tx_schedule
         self._k = cfg.oscillator.coupling_k
         self._couple_when_swarming = cfg.oscillator.coupling_from == CouplingStart.SWARMING
-        self.dither_rngs = [stream(entropy, "firmware.dither", i) for i in range(n)]
+        # the midpoint rule's post-fire delays (named streams: building them or not changes no other numbers)
+        midpoint = self._schedule == TxSchedule.DUAL_PHASE and cfg.firmware.desync_rule == DesyncRule.MIDPOINT
+        self.dither_rngs = [stream(entropy, "firmware.dither", i) for i in range(n)] if midpoint else []
         # The per-drone floats and ints are rows of two arrays (views: assign into them, never rebind),
         # so that the swarm radio loop takes them as two kernel arguments (kernels.D_* order).
         self.drone_floats, self.drone_ints = np.zeros((kernels.N_DRONE_FLOATS, n)), np.zeros((2, n), dtype=np.int64)
