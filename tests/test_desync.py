@@ -23,6 +23,7 @@ from cosim.config.models import DataRate
 from cosim.firmware.payload import PULSE_BYTES
 from cosim.firmware.slotted import grid_offsets, spread_move
 from cosim.radio.airtime import esb_airtime_s
+from cosim.radio.base import FrameBlock
 from cosim.radio.outcomes import Outcome
 from cosim.world import World
 from tests.conftest import CONFIGS
@@ -54,8 +55,12 @@ def one_domain(n: int, overrides: list[str] = ()) -> World:  # type: ignore[assi
 
 def logged(world: World) -> tuple[World, list[tuple[float, float, int, int, int]]]:
     rows: list[tuple[float, float, int, int, int]] = []
-    world.medium.subscribe(lambda f, o: rows.append(
-        (f.t_start, f.t_end, f.sender, int((o == Outcome.DELIVERED).sum()), int((o == Outcome.COLLIDED).sum()))))
+    def on_block(b: FrameBlock) -> None:
+        rows.extend(zip(b.t_start.tolist(), b.t_end.tolist(), b.sender.tolist(),
+                        (b.outcomes == Outcome.DELIVERED).sum(axis=1).tolist(),
+                        (b.outcomes == Outcome.COLLIDED).sum(axis=1).tolist(), strict=True))
+
+    world.medium.subscribe_block(on_block)  # a block listener: the run takes the default path (the swarm loop)
     return world, rows
 
 

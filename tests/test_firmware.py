@@ -100,7 +100,7 @@ def test_dual_phase_spreads_identical_hidden_phases_into_collision_free_slots(ru
     world = World(cfg, 11)
     world.initial.psi[:] = 1.0
     frames: list[tuple[float, float]] = []
-    world.medium.subscribe(lambda f, _o: frames.append((f.t_start, f.t_end)))
+    world.medium.subscribe_block(lambda b: frames.extend(zip(b.t_start.tolist(), b.t_end.tolist(), strict=True)))
     samples = []
     world.add_sampler(10.0, lambda t, s: samples.append(s["hidden_phase"]))
     world.run(cfg.duration_s)
@@ -128,7 +128,7 @@ def test_a_failed_drone_stops_sending() -> None:
     cfg = load_config(CONFIGS / "smoke.toml", ["duration_s=8.0"]).config
     world = World(cfg, 5)
     senders: list[tuple[float, int]] = []
-    world.medium.subscribe(lambda f, _o: senders.append((f.t_request, f.sender)))
+    world.medium.subscribe_block(lambda b: senders.extend(zip(b.t_request.tolist(), b.sender.tolist(), strict=True)))
     world.run(cfg.duration_s)
     failed = world.ids.index("cf2")
     assert any(s == failed for t, s in senders if t < 3.0)
