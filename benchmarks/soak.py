@@ -68,24 +68,6 @@ def heap_bytes() -> int | None:
     return None if _MALLINFO2 is None else int(_MALLINFO2().uordblks)
 
 
-def recorder_buffer_bytes(recorder: Any) -> int:
-    """Bytes of the NumPy blocks a :class:`cosim.recorder.Recorder` buffers before each write.
-
-    Samples (one block per variable plus time), frames (start, end, sender,
-    payload, outcome codes) and the per-agent totals: all preallocated, so
-    their pages are touched during the first block and never grow after. Plus
-    the bound of the link table's unwritten rows (less than a chunk of five
-    int64 columns), which fill during the first chunk.
-    """
-    from cosim.h5links import CHUNK_ROWS
-
-    frames = recorder._frames  # the recorder's own blocks; read-only use
-    arrays = [recorder._t_buf, *recorder._bufs.values(),
-              frames.start, frames.end, frames.sender, frames.payload, frames.codes, frames.totals]
-    link_tail = CHUNK_ROWS * 5 * 8 if frames.links.enabled else 0
-    return int(sum(a.nbytes for a in arrays)) + link_tail
-
-
 @dataclass
 class Curve:
     """RSS samples of one run against simulated and wall time."""
@@ -133,7 +115,7 @@ def soak(n: int, duration_s: float, every_s: float, seed: int = 1, keep: Path | 
     t0 = time.perf_counter()
 
     def observe(model: Any, recorder: Any) -> None:
-        curve.buffer_mib = recorder_buffer_bytes(recorder) / MIB
+        curve.buffer_mib = recorder.buffer_bytes() / MIB
         model.call_every(every_s, curve.probe(t0, recorder, partial))
 
     with tempfile.TemporaryDirectory(prefix="cosim-soak-") as tmp:

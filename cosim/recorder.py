@@ -106,7 +106,6 @@ class Recorder:
             self._file.attrs["status"] = "running"
             self._file.attrs["created_utc"] = h5.now_utc()
             self._samples = SampleLog(self._file, self._agent_ids, self._variables, flush_rows)
-            self._t_buf, self._bufs = self._samples.t_buf, self._samples.bufs  # for benchmarks/soak.py's byte count
             self._frames = FrameLog(self._file, self._agent_ids, store_outcome_matrix, flush_rows, links)
             self._events = h5.EventLog(self._file, self._agent_ids, flush_rows)
             # the chunk indexes grow with the data; only their last nodes are needed for appending
@@ -241,6 +240,20 @@ class Recorder:
             self._file.flush()
 
     # -- lifecycle ---------------------------------------------------------
+
+    def buffer_bytes(self) -> int:
+        """Bytes the rows wait in before they are written: at most this much of memory is data in flight.
+
+        The sample and frame blocks and the per-agent totals (preallocated: their pages are
+        touched during the first block and never grow after), plus the bound of the link
+        table's unwritten rows (less than a chunk of five int64 columns).
+        """
+        from cosim.h5links import CHUNK_ROWS
+
+        s, fl = self._samples, self._frames
+        arrays = [s.t_buf, *s.bufs.values(), fl.start, fl.end, fl.sender, fl.payload, fl.codes, fl.totals]
+        link_tail = CHUNK_ROWS * 5 * 8 if fl.links.enabled else 0
+        return int(sum(a.nbytes for a in arrays)) + link_tail
 
     @property
     def n_samples(self) -> int:

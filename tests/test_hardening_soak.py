@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from benchmarks.soak import heap_bytes, recorder_buffer_bytes, soak, summary
+from benchmarks.soak import heap_bytes, soak, summary
 
 N, DURATION_S, EVERY_S, WARMUP_S = 20, 120.0, 5.0, 60.0
 SAMPLE_RATE_HZ = 200.0
@@ -55,7 +55,7 @@ def test_buffer_bytes_count_every_block() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         rec = Recorder(Path(tmp) / "x.h5", ["a", "b"], DRONE_VARIABLES, store_outcome_matrix=True,
                        root_attrs={}, flush_rows=100)
-        got = recorder_buffer_bytes(rec)
+        got = rec.buffer_bytes()
         rec.abort("failed", "test")
     per_row = 8 + 3 * (2 * 3 * 8) + 2 * (2 * 8) + 2 * 1  # time; position, velocity, setpoint; phases; status
     per_frame = 8 + 8 + 4 + 2 + 2 * 1  # start, end, sender, payload, codes
