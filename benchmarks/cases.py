@@ -204,6 +204,8 @@ def warm_kernels(cfg: Any) -> Record:
 
 def pipeline_case(config: str, sets: list[str], label: str | None) -> Record:
     """``cosim run CONFIG --set ... --quiet`` in process: load_config + runner.run into a temporary directory."""
+    import h5py
+
     from cosim import runner
     from cosim.config.loader import load_config
 
@@ -214,12 +216,14 @@ def pipeline_case(config: str, sets: list[str], label: str | None) -> Record:
     with tempfile.TemporaryDirectory(prefix="cosim-bench-") as out_dir:
         report, times = timed(lambda: runner.run(loaded, Path(out_dir), progress=False))
         size = Path(report.output).stat().st_size
+        with h5py.File(report.output) as f:  # which radio path ran (the swarm loop or per event)
+            loop = f.attrs.get("radio_loop")
     return {
         "scenario": label or f"{loaded.config.name} pipeline", "N": n, "fidelity": _fidelity(loaded.config),
         "engine": "cosim", "sim_s": loaded.config.duration_s, **times, **warm,
         "kernel_events": sum(next(env._eid) for env in envs), "events_counted": "scheduled",
         "frames": report.n_frames, "receptions_offered": report.n_frames * (n - 1),
-        "output_bytes": size, "peak_rss_mib": peak_rss_mib(),
+        "output_bytes": size, "peak_rss_mib": peak_rss_mib(), "radio_loop": loop,
     }
 
 
@@ -254,6 +258,7 @@ def world_case(config: str, sets: list[str], label: str | None, numpy: bool = Fa
     return {
         "scenario": label or f"{cfg.name} world only" + (" (numpy)" if numpy else ""), "N": n,
         "fidelity": _fidelity(cfg), "engine": "cosim", "code": world.attrs().get("medium_code"),
+        "radio_loop": world.attrs().get("radio_loop"),
         "sim_s": cfg.duration_s, **times, **warm, "setup_wall_s": setup, "culled": bool(getattr(world.medium, "culled", False)),
         "kernel_events": sum(next(env._eid) for env in envs), "events_counted": "scheduled",
         "frames": world.n_frames, "receptions_offered": world.n_frames * (n - 1), "peak_rss_mib": peak_rss_mib(),

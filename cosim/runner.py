@@ -131,7 +131,10 @@ def run(loaded: LoadedConfig, out_dir: Path, *, force: bool = False, progress: b
             with _progress_bar(model, cfg.duration_s, progress):
                 model.run(cfg.duration_s)
             wall = time.perf_counter() - wall0
-            path = recorder.finish({"sim_time_s": cfg.duration_s, "wall_time_s": wall, "n_frames": model.n_frames})
+            # what the run settled (e.g. which radio path ran), rewritten over its value at the start
+            settled = model.final_attrs() if hasattr(model, "final_attrs") else {}
+            path = recorder.finish({**settled, "sim_time_s": cfg.duration_s, "wall_time_s": wall,
+                                    "n_frames": model.n_frames})
     except OSError as exc:  # HDF5 and the file system report a full disk or a lost mount as OSError
         kept = f"the partial result is kept as {part}" if part.exists() else f"{part} is gone"
         raise OutputError(f"writing the result failed ({_reason(exc)}); {kept}") from None

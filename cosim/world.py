@@ -150,8 +150,11 @@ class World:
         for part in (self.firmware, self.dynamics, self.estimator, self.medium):
             if hasattr(part, "attrs"):  # which code ran; flight model and filter parameters; radio channels
                 attrs.update(part.attrs())
-        attrs["radio_loop"] = self.radio_loop_name
-        return attrs
+        return {**attrs, **self.final_attrs()}
+
+    def final_attrs(self) -> dict[str, Any]:
+        """What only a run settles (the runner writes these again when it finishes): ``radio_loop``."""
+        return {"radio_loop": self.radio_loop_name}
 
     @property
     def radio_loop_name(self) -> str:

@@ -205,3 +205,22 @@ def test_candidate_table_is_every_senders_candidates() -> None:
     for sender in range(world.state.n_agents):
         np.testing.assert_array_equal(indices[indptr[sender]:indptr[sender + 1]], medium._candidates(sender))
     assert 1 < np.diff(indptr).mean() < world.state.n_agents - 1  # culling leaves some, not all
+
+
+@pytest.mark.parametrize("frame_listener", [False, True])
+def test_the_result_file_names_the_radio_path_that_ran(tmp_path, frame_listener: bool) -> None:
+    """A frame listener subscribed after the attributes were first written still shows in the file's radio_loop."""
+    import h5py
+
+    from cosim import runner
+
+    loaded = load_config(CONFIGS / "smoke.toml", ["duration_s=0.5"])
+
+    def observe(model, _recorder) -> None:
+        if frame_listener:
+            model.medium.subscribe(lambda _frame, _out: None)
+
+    report = runner.run(loaded, tmp_path, progress=False, observe=observe)
+    with h5py.File(report.output) as f:
+        got = f.attrs["radio_loop"]
+    assert got == (radio_loop.PER_EVENT if frame_listener else radio_loop.SWARM)
