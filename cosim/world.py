@@ -40,6 +40,7 @@ __all__ = ["DRONE_VARIABLES", "NumericalError", "World"]
 
 EventSink = Callable[[float, int, str, str], None]
 
+
 class World:
     """Builds and runs one simulation of ``cfg`` from root seed ``entropy``.
 
