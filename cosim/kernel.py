@@ -55,10 +55,21 @@ def call_every(env: simpy.Environment, period_s: float, action: Callable[[float]
     _Step(env, 0.0, 0, priority).callbacks.append(tick)
 
 
+def event_at(env: simpy.Environment, t: float, value: object, priority: int) -> Event:
+    """An event that fires at ``t`` (>= now) with ``value``, at SimPy ``priority`` (e.g. URGENT).
+
+    SimPy adds the delay back to ``now``: for ``0 <= now <= t``, ``now + (t - now)``
+    rounds to ``t`` exactly (tested), so the event's time is the double ``t``.
+    """
+    if not t >= env.now:
+        raise ValueError(f"t must be >= now, got t={t!r}, now={env.now!r}")
+    return _Step(env, t - env.now, value, priority)
+
+
 class _Step(Event):
     """A timeout of ``delay`` s carrying ``value``, at an explicit SimPy priority (Timeout's is NORMAL)."""
 
-    def __init__(self, env: simpy.Environment, delay: float, value: int, priority: int) -> None:
+    def __init__(self, env: simpy.Environment, delay: float, value: object, priority: int) -> None:
         super().__init__(env)
         self._ok, self._value = True, value
         env.schedule(self, priority, delay)

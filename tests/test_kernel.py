@@ -4,9 +4,12 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import numpy as np
 import pytest
 import simpy
+from simpy.events import URGENT
 
+from cosim import kernel
 from cosim.kernel import call_every, run_until
 
 
@@ -86,3 +89,20 @@ def test_zero_length_run_still_runs_time_zero() -> None:
 def test_call_every_rejects_a_non_positive_period() -> None:
     with pytest.raises(ValueError, match="-1"):
         call_every(simpy.Environment(), -1.0, lambda t: None)
+
+
+
+def test_event_at_fires_at_exactly_its_time_before_the_normal_events_there() -> None:
+    """From any now <= t the event's time is the double t (SimPy adds t - now back to now), URGENT first."""
+    rng = np.random.default_rng(7)
+    for _ in range(300):
+        now = float(rng.uniform(0.0, 100.0) * 10.0 ** rng.integers(-6, 3))
+        t = now + float(rng.uniform(0.0, 1.0) * 10.0 ** rng.integers(-12, 3))
+        env = simpy.Environment(initial_time=now)
+        seen: list[tuple[float, str]] = []
+        env.timeout(t - now).callbacks.append(lambda _e: seen.append((env.now, "normal")))
+        kernel.event_at(env, t, "urgent", URGENT).callbacks.append(lambda e: seen.append((env.now, e.value)))
+        env.run()
+        assert seen == [(t, "urgent"), (t, "normal")]
+    with pytest.raises(ValueError, match="t must be >= now"):
+        kernel.event_at(simpy.Environment(initial_time=1.0), 0.5, None, URGENT)

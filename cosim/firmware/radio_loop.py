@@ -35,7 +35,6 @@ kernel's time).
 from __future__ import annotations
 
 import math
-from heapq import heappush
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -43,6 +42,7 @@ import simpy
 from simpy.events import URGENT, Event
 
 from cosim.firmware import loop_kernels as lk
+from cosim.kernel import event_at
 from cosim.radio.base import FrameBlock
 from cosim.radio.compiled import CompiledMedium
 from cosim.state import SwarmState
@@ -126,14 +126,10 @@ class RadioLoop:
             self._schedule_wake(t)
 
     def _schedule_wake(self, t: float) -> None:
-        """Wake up at exactly ``t`` (SimPy's delay form, now + (t - now), can miss t by an ulp)."""
+        """Wake up at exactly ``t`` (a wake-up an ulp early would spin at a world event of time ``t``)."""
         self._wake_at = t
         self._wake_token += 1
-        event = Event(self._env)
-        event._ok, event._value = True, self._wake_token
-        event.callbacks.append(self._on_wake)
-        env = self._env
-        heappush(env._queue, (t, URGENT, next(env._eid), event))  # type: ignore[attr-defined]
+        event_at(self._env, t, self._wake_token, URGENT).callbacks.append(self._on_wake)
 
     def _on_wake(self, event: Event) -> None:
         if event.value != self._wake_token:  # superseded by an earlier wake-up
