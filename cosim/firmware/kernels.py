@@ -46,25 +46,25 @@ def smooth(i: int, x0: float, x1: float, d: Drones, p: Params) -> None:
     started at the first sample; ``moving_average`` is the mean of the last
     ``window`` displacements (fewer until the window fills).
     """
-    v = d.smoothed
+    v, gain, count = d.smoothed, d.smooth_gain, d.smooth_count
     if p.smoothing == 0:
         v[i, 0], v[i, 1] = x0, x1
     elif p.smoothing == 1:
-        v[i, 0] += d.smooth_gain[i] * (x0 - v[i, 0])
-        v[i, 1] += d.smooth_gain[i] * (x1 - v[i, 1])
-        d.smooth_gain[i] = p.smoothing_alpha
+        v[i, 0] += gain[i] * (x0 - v[i, 0])
+        v[i, 1] += gain[i] * (x1 - v[i, 1])
+        gain[i] = p.smoothing_alpha
     else:
         ring, window = d.smooth_ring, p.window
-        slot = d.smooth_count[i] % window
+        slot = count[i] % window
         ring[i, slot, 0], ring[i, slot, 1] = x0, x1
-        filled = min(d.smooth_count[i] + 1, window)
+        filled = min(count[i] + 1, window)
         s0 = 0.0
         s1 = 0.0
         for k in range(window):
             s0 += ring[i, k, 0]
             s1 += ring[i, k, 1]
         v[i, 0], v[i, 1] = s0 / filled, s1 / filled
-    d.smooth_count[i] += 1
+    count[i] += 1
 
 
 @jit
@@ -75,9 +75,9 @@ def setpoint(i: int, x0: float, x1: float, d: Drones, p: Params) -> None:
     carrot moves by the gained displacement, kept within ``max_lead_m`` of the
     drone; position_step: the carrot is the drone plus the gained displacement.
     """
-    v, carrot = d.smoothed, d.carrot_xy
+    v, carrot, velocity = d.smoothed, d.carrot_xy, d.velocity_xy
     if p.setpoint == 0:
-        d.velocity_xy[i, 0], d.velocity_xy[i, 1] = limit(
+        velocity[i, 0], velocity[i, 1] = limit(
             p.velocity_step * v[i, 0], p.velocity_step * v[i, 1], p.max_speed_m_s)
     elif p.setpoint == 1:
         lx, ly = limit(carrot[i, 0] - x0 + p.position_step * v[i, 0],
@@ -103,13 +103,14 @@ def arm(a: int, t: float, d: Drones, p: Params, s: Slots) -> float:
     slotted rule sets psi so that it wraps at the rule's next firing.
     """
     d.token[a] += 1
+    psi0, psi_t, tx_period = d.psi0, d.psi_t, d.tx_period
     if p.schedule == SLOTTED:
         delay = s.next_fire[a] - t
-        d.psi0[a], d.psi_t[a] = TWO_PI - TWO_PI / d.tx_period[a] * delay, t
+        psi0[a], psi_t[a] = TWO_PI - TWO_PI / tx_period[a] * delay, t
     elif p.schedule == PRIMARY:
         delay = (TWO_PI - d.theta0[a]) / d.omega[a] - (t - d.theta_t[a])
     else:
-        delay = (TWO_PI - d.psi0[a]) / (TWO_PI / d.tx_period[a]) - (t - d.psi_t[a])
+        delay = (TWO_PI - psi0[a]) / (TWO_PI / tx_period[a]) - (t - psi_t[a])
     if 0.0 > delay:
         delay = 0.0
     return delay
@@ -127,17 +128,19 @@ def fire(a: int, t: float, u: float, d: Drones, p: Params, s: Slots) -> bool:
     if p.schedule == SLOTTED:
         return slotted.fire(a, t, s)
     if p.schedule == PRIMARY:
-        d.theta0[a] += d.omega[a] * (t - d.theta_t[a]) - TWO_PI
-        d.theta_t[a] = t
+        theta_t = d.theta_t
+        d.theta0[a] += d.omega[a] * (t - theta_t[a]) - TWO_PI
+        theta_t[a] = t
         return True
-    d.prev_fire[a], d.last_fire[a] = d.last_fire[a], t
+    last_fire, psi0 = d.last_fire, d.psi0
+    d.prev_fire[a], last_fire[a] = last_fire[a], t
     d.psi_t[a] = t
-    d.psi0[a] = 0.0
+    psi0[a] = 0.0
     if p.schedule == HIDDEN_DESYNC:
         d.prev_heard[a] = d.last_heard[a]
         d.awaiting_next[a] = True
         delay = (p.dither_fraction * d.slot_s[a]) * u
-        d.psi0[a] = -TWO_PI * delay / d.tx_period[a]
+        psi0[a] = -TWO_PI * delay / d.tx_period[a]
     return True
 
 
@@ -151,30 +154,35 @@ def pulse_phase(a: int, t: float, d: Drones) -> float:
 def _couple(idx: NDArray[np.int64], t: float, t_sent: float, theta_j: float, d: Drones,
             p: Params) -> NDArray[np.float64]:
     """The phase response of receivers ``idx``; returns each one's ``theta_j - theta_i`` before it, rad."""
+    # tuple fields bound once: reading one inside a loop costs a reference count per access
+    theta0, theta_t, omega, swarm_from = d.theta0, d.theta_t, d.omega, d.swarm_from
     m = idx.size
     theta_i, theta_s, k = np.empty(m), np.empty(m), np.empty(m)
     for r in range(m):
         i = idx[r]
-        w = d.omega[i]
-        theta_i[r] = d.theta0[i] + w * (t - d.theta_t[i])
+        w = omega[i]
+        theta_i[r] = theta0[i] + w * (t - theta_t[i])
         theta_s[r] = theta_j + w * (t - t_sent)
-        k[r] = p.coupling_k if not p.couple_when_swarming or d.swarm_from[i] <= t else 0.0
+        k[r] = p.coupling_k if not p.couple_when_swarming or swarm_from[i] <= t else 0.0
     new = phase_response(theta_i, theta_s, k)
+    wrap = p.schedule != PRIMARY
     for r in range(m):
         i = idx[r]
-        d.theta0[i] = new[r] if p.schedule == PRIMARY else new[r] % TWO_PI
-        d.theta_t[i] = t
-    return theta_s - theta_i
+        theta0[i] = new[r] % TWO_PI if wrap else new[r]
+        theta_t[i] = t
+        theta_s[r] -= theta_i[r]
+    return theta_s
 
 
 @jit
 def _swarm(idx: NDArray[np.int64], dtheta: NDArray[np.float64], t: float, x_j: float, y_j: float, sender: int,
            est: NDArray[np.float64], d: Drones, p: Params) -> None:
     """The swarming law, smoothing and setpoint of the receivers ``idx`` that swarm by ``t``."""
+    swarm_from = d.swarm_from
     rows = np.empty(idx.size, dtype=np.int64)
     m = 0
     for r in range(idx.size):
-        if d.swarm_from[idx[r]] <= t:
+        if swarm_from[idx[r]] <= t:
             rows[m] = r
             m += 1
     if m == 0:
@@ -196,27 +204,31 @@ def _swarm(idx: NDArray[np.int64], dtheta: NDArray[np.float64], t: float, x_j: f
 def _desync(idx: NDArray[np.int64], t: float, t_sent: float, d: Drones, p: Params,
             rearm: NDArray[np.int64]) -> int:
     """The midpoint family: the first pulse after its own firing moves a drone's hidden phase; returns rearms."""
+    last_heard, awaiting, prev_heard, prev_fire = d.last_heard, d.awaiting_next, d.prev_heard, d.prev_fire
+    tx_period, psi0, psi_t = d.tx_period, d.psi0, d.psi_t
     m = 0
     for r in range(idx.size):
         i = idx[r]
-        d.last_heard[i] = t_sent
-        if d.awaiting_next[i]:
-            d.awaiting_next[i] = False
-            if d.prev_heard[i] > d.prev_fire[i]:
+        last_heard[i] = t_sent
+        if awaiting[i]:
+            awaiting[i] = False
+            if prev_heard[i] > prev_fire[i]:
                 rearm[m] = i
                 m += 1
     if m == 0:
         return 0
-    ok = rearm[:m]
-    t_fire, t_prev, period = np.empty(m), np.empty(m), np.empty(m)
+    t_fire, t_prev, t_next, period = np.empty(m), np.empty(m), np.empty(m), np.empty(m)
+    last_fire = d.last_fire
     for r in range(m):
-        t_fire[r], t_prev[r], period[r] = d.last_fire[ok[r]], d.prev_heard[ok[r]], d.tx_period[ok[r]]
-    shift = desync_shift(t_fire, t_prev, np.full(m, t_sent), period, p.desync_alpha)
+        i = rearm[r]
+        t_fire[r], t_prev[r], t_next[r], period[r] = last_fire[i], prev_heard[i], t_sent, tx_period[i]
+    shift = desync_shift(t_fire, t_prev, t_next, period, p.desync_alpha)
+    slot_s = d.slot_s
     for r in range(m):
-        i = ok[r]
-        d.psi0[i] += TWO_PI / d.tx_period[i] * (t - d.psi_t[i]) + TWO_PI * shift[r]
-        d.psi_t[i] = t
-        d.slot_s[i] = 0.5 * (t_sent - d.prev_heard[i])
+        i = rearm[r]
+        psi0[i] += TWO_PI / tx_period[i] * (t - psi_t[i]) + TWO_PI * shift[r]
+        psi_t[i] = t
+        slot_s[i] = 0.5 * (t_sent - prev_heard[i])
     return m
 
 
@@ -231,12 +243,14 @@ def receive(idx: NDArray[np.int64], t: float, t_sent: float, theta_j: float, x_j
     drones whose timer must be rearmed to ``rearm[:count]`` in ascending order;
     returns ``(count, re-slots of the slotted rule)``.
     """
+    last_sender = d.last_sender
     for r in range(idx.size):
-        d.last_sender[idx[r]] = sender
+        last_sender[idx[r]] = sender
     dtheta = _couple(idx, t, t_sent, theta_j, d, p)
     _swarm(idx, dtheta, t, x_j, y_j, sender, est, d, p)
     if p.schedule == PRIMARY:  # theta moved, and theta times the transmissions
-        rearm[:idx.size] = idx
+        for r in range(idx.size):
+            rearm[r] = idx[r]
         return idx.size, 0
     if p.schedule == HIDDEN_DESYNC:
         return _desync(idx, t, t_sent, d, p, rearm), 0

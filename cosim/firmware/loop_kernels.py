@@ -162,7 +162,10 @@ def run(limit: float, t_wake: float, deaf_s: float, loop: tuple, F: NDArray[np.f
     per-event path refills after each.
     """
     lp, d, p, s = Loop(*loop), Drones(*drones), Params(*params), Slots(*slots)
+    # tuple fields bound once: reading one inside the loop costs a reference count per access
     ht, hi, L, dither, slot_f, slot_i = lp.ht, lp.hi, lp.L, lp.dither, lp.slot_f, lp.slot_i
+    out_i, out_f, out_o = lp.out_i, lp.out_f, lp.out_o
+    token, swarm_from, last_sender = d.token, d.swarm_from, d.last_sender
     n = status.shape[0]
     idx, rearm, dcur = lp.scratch[0], lp.scratch[1], lp.scratch[2]
     indptr, indices = lp.csr[:n + 1], lp.csr[n + 1:]
@@ -180,7 +183,7 @@ def run(limit: float, t_wake: float, deaf_s: float, loop: tuple, F: NDArray[np.f
         if L[L_SIZE] + n + 2 > ht.shape[0]:  # an event pushes at most n + 2
             return NEED_HEAP
         if hi[KIND, 0] == TIMER:
-            if hi[TOKEN, 0] != d.token[a] or status[a] != _FLYING:  # stale, or the drone is down
+            if hi[TOKEN, 0] != token[a] or status[a] != _FLYING:  # stale, or the drone is down
                 _pop(ht, hi, L)
                 continue
             if I[rk.N_FREE, cap] == 0:
@@ -205,10 +208,10 @@ def run(limit: float, t_wake: float, deaf_s: float, loop: tuple, F: NDArray[np.f
             g = rk.transmit(pos, cand, F, I, R, a, t, deaf_s)
             slot_f[g, S_THETA] = quantised_theta(pulse_phase(a, t, d))
             slot_f[g, S_X], slot_f[g, S_Y] = as_float32(est[a, 0]), as_float32(est[a, 1])
-            slot_i[g, S_INDEX], slot_i[g, S_PRED] = L[L_N_FRAMES], d.last_sender[a]
+            slot_i[g, S_INDEX], slot_i[g, S_PRED] = L[L_N_FRAMES], last_sender[a]
             L[L_N_FRAMES] += 1
             push(ht, hi, L, t + deaf_s, END, g, 0)
-            if L[L_COUNT_OWN] != 0 and d.swarm_from[a] <= t:
+            if L[L_COUNT_OWN] != 0 and swarm_from[a] <= t:
                 own_pulse(a, est, d, p)
             _arm(a, t, lp, d, p, s)
             continue
@@ -216,19 +219,19 @@ def run(limit: float, t_wake: float, deaf_s: float, loop: tuple, F: NDArray[np.f
         if p_loss > 0.0 and L[L_LOSS_CURSOR] == lp.loss.shape[0]:
             return NEED_LOSS
         k = L[L_BLOCK_K]
-        if k == lp.out_o.shape[0]:
+        if k == out_o.shape[0]:
             return BLOCK_FULL
         _pop(ht, hi, L)
         g = a
         sender = I[rk.SENDER_ROW, g]
         t_sent = F[g, rk.T_REQUEST]
-        lp.out_i[0, k], lp.out_i[1, k], lp.out_i[2, k] = slot_i[g, S_INDEX], sender, L[L_PAYLOAD]
-        lp.out_f[0, k], lp.out_f[1, k], lp.out_f[2, k] = t_sent, F[g, rk.T_START], F[g, rk.T_END]
+        out_i[0, k], out_i[1, k], out_i[2, k] = slot_i[g, S_INDEX], sender, L[L_PAYLOAD]
+        out_f[0, k], out_f[1, k], out_f[2, k] = t_sent, F[g, rk.T_START], F[g, rk.T_END]
         draws = no_draws
         if p_loss > 0.0:
             draws = lp.loss[L[L_LOSS_CURSOR]]
             L[L_LOSS_CURSOR] += 1
-        out = lp.out_o[k]
+        out = out_o[k]
         rk.end(status, draws, F, I, R, g, out)
         L[L_N_ENDED] += 1
         L[L_BLOCK_K] = k + 1

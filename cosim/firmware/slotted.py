@@ -184,13 +184,14 @@ def spread_move(gap_before: int, gap_after: int, alpha: float) -> int:
 @jit
 def _occupy(i: int, t: float, t_ref: float, s: Slots) -> None:
     """``s.occupied[k]``: someone drone i heard within its memory holds slot k (relative to ``t_ref``)."""
-    s.occupied[:] = False
-    grid = s.period_s[i] / s.n_slots
+    occupied, heard, n_slots = s.occupied, s.heard, s.n_slots
+    occupied[:] = False
+    grid = s.period_s[i] / n_slots
     oldest = t - s.memory_periods * s.period_s[i]
-    for j in range(s.heard.shape[1]):
-        h = s.heard[i, j]
+    for j in range(heard.shape[1]):
+        h = heard[i, j]
         if h > oldest:
-            s.occupied[grid_slot(h, t_ref, grid, s.n_slots)] = True
+            occupied[grid_slot(h, t_ref, grid, n_slots)] = True
 
 
 @jit
@@ -200,19 +201,19 @@ def _reslot(i: int, earliest: int, stay: bool, s: Slots) -> None:
     Slots count from its last (possibly virtual) firing; ``earliest`` is the
     first slot of this round still ahead: earlier ones are taken in the next round.
     """
-    n_slots = s.n_slots
+    n_slots, occupied = s.n_slots, s.occupied
     size = 0
     for k in range(n_slots):
-        if not s.occupied[k]:
+        if not occupied[k]:
             size += 1
-    with_own = (stay or size == 0) and s.occupied[0]
+    with_own = (stay or size == 0) and occupied[0]
     size += 1 if with_own else 0
     draw = s.uniform[i, s.n_used[i]]
     s.n_used[i] += 1
     rank = min(int(draw * size), size - 1)
     pick = 0
     for k in range(n_slots):
-        if not s.occupied[k] or (k == 0 and with_own):
+        if not occupied[k] or (k == 0 and with_own):
             if rank == 0:
                 pick = k
                 break
@@ -250,8 +251,9 @@ def _acknowledge(i: int, pred: int, u: int, t: float, s: Slots) -> int:
     if pred == i:  # acknowledged: spread towards the midpoint of the nearest taken slots
         s.nacks[i] = 0
         first, last = -1, -1
+        occupied = s.occupied
         for k in range(1, n_slots):
-            if s.occupied[k]:
+            if occupied[k]:
                 last = k
                 if first < 0:
                     first = k
@@ -280,7 +282,8 @@ def hear(idx: NDArray[np.int64], sender: int, t_sent: float, pred: int, t: float
     Writes the receivers whose next firing changed enough to rearm for to
     ``rearm[:count]`` (ascending); returns ``(count, re-slots)``.
     """
-    n_slots = s.n_slots
+    n_slots, heard, last_fire, period_s, next_fire, target = (s.n_slots, s.heard, s.last_fire, s.period_s,
+                                                              s.next_fire, s.target)
     m = idx.size
     u = np.empty(m, dtype=np.int64)
     after = np.empty(m, dtype=np.bool_)
@@ -288,32 +291,33 @@ def hear(idx: NDArray[np.int64], sender: int, t_sent: float, pred: int, t: float
     reslots = 0
     for k in range(m):
         i = idx[k]
-        s.heard[i, sender] = t_sent
-        after[k] = t_sent > s.last_fire[i]  # a pulse sent before a virtual firing says nothing of it
-        u[k] = np.int64(np.rint((t_sent - s.last_fire[i]) / (s.period_s[i] / n_slots)))
-        before[k] = s.next_fire[i]
+        heard[i, sender] = t_sent
+        after[k] = t_sent > last_fire[i]  # a pulse sent before a virtual firing says nothing of it
+        u[k] = np.int64(np.rint((t_sent - last_fire[i]) / (period_s[i] / n_slots)))
+        before[k] = next_fire[i]
+    awaiting = s.awaiting
     for k in range(m):
-        if s.awaiting[idx[k]] and after[k]:
+        if awaiting[idx[k]] and after[k]:
             reslots += _acknowledge(idx[k], pred, u[k], t, s)
     near = np.empty(m, dtype=np.bool_)
     for k in range(m):  # re-anchor on the sender's grid
         i = idx[k]
-        near[k] = s.target[i] - u[k] <= NEAR_SLOTS
-        if after[k] and u[k] < s.target[i]:
-            s.next_fire[i] = t_sent + (s.target[i] - u[k]) * (s.period_s[i] / n_slots)
+        near[k] = target[i] - u[k] <= NEAR_SLOTS
+        if after[k] and u[k] < target[i]:
+            next_fire[i] = t_sent + (target[i] - u[k]) * (period_s[i] / n_slots)
     for k in range(m):
         # It holds the slot this drone is heading for, or sits in this drone's own slot (sent within
         # half a step after it; it was deaf to this drone's frame, so only this drone knows).
         i = idx[k]
-        if after[k] and (u[k] == s.target[i] or u[k] == 0):
-            _occupy(i, t, s.last_fire[i], s)
+        if after[k] and (u[k] == target[i] or u[k] == 0):
+            _occupy(i, t, last_fire[i], s)
             _reslot(i, u[k] + 2, False, s)
             reslots += 1
     count = 0
     for k in range(m):
         # A far pulse corrects the firing time only by clock drift over its distance: rearm for it only
         # when that adds up (each timer is a kernel event); the nearest ones set it exactly.
-        change = abs(s.next_fire[idx[k]] - before[k])
+        change = abs(next_fire[idx[k]] - before[k])
         if change > REARM_FAR_S or (near[k] and change > REARM_NEAR_S):
             rearm[count] = idx[k]
             count += 1
