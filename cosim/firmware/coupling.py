@@ -35,7 +35,10 @@ def sine_response(theta_i: FloatArray, theta_j: FloatArray, coupling_k: FloatArr
     theta_j : ndarray, shape (m,), the sender's phase as each receiver reads it now, rad.
     coupling_k : ndarray, shape (m,), the coupling K each receiver applies (0 while it does not couple), rad.
     """
-    return theta_i + coupling_k * np.sin(theta_j - theta_i)
+    out = np.empty(theta_i.size)
+    for r in range(theta_i.size):  # an element loop: whole-array arithmetic compiles ~10x longer
+        out[r] = theta_i[r] + coupling_k[r] * np.sin(theta_j[r] - theta_i[r])
+    return out
 
 
 @jit
@@ -80,7 +83,10 @@ def midpoint_shift(t_fire: FloatArray, t_prev: FloatArray, t_next: FloatArray, p
     t_fire, t_prev, t_next, period_s : ndarray, shape (m,), s.
     alpha : jump size in (0, 1].
     """
-    return alpha * (t_fire - 0.5 * (t_prev + t_next)) / period_s
+    out = np.empty(t_fire.size)
+    for r in range(t_fire.size):
+        out[r] = alpha * (t_fire[r] - 0.5 * (t_prev[r] + t_next[r])) / period_s[r]
+    return out
 
 
 def mirollo_strogatz_response(x: FloatArray, coupling_k: float) -> FloatArray:

@@ -103,7 +103,8 @@ def _merge(I: Int64Array, R: Int8Array, f: int, marks: Int8Array) -> None:
     """Marks of ``f`` = max(its marks, ``marks``), starting from ``marks`` if it has none yet."""
     row = R[1, f]
     if I[MARKED_ROW, f] == 0:
-        row[:] = marks
+        for r in range(row.shape[0]):  # an element loop: an array copy compiles numba's shape-error path (~6 s)
+            row[r] = marks[r]
         I[MARKED_ROW, f] = 1
         return
     for r in range(row.shape[0]):
