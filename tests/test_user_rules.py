@@ -1,7 +1,9 @@
 """User-written firmware rules ("package.module:function"): validation, provenance, compiled runs, sweeps.
 
 The rules live in modules outside the repo (a temporary directory on the path);
-``examples/`` holds the two worked examples.
+``examples/`` holds the worked examples. Each rule set compiles the firmware's loop
+anew (~20 CPU-s), so the compiled tests share one set, the built-ins' copies
+(:data:`COPIES`); the others run the same kernels interpreted (``compiled=False``).
 """
 
 from __future__ import annotations
@@ -24,7 +26,9 @@ from tests.conftest import CONFIGS
 
 pytestmark = pytest.mark.skipif(not jit.AVAILABLE, reason="numba is not installed")
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
-SINE = "import numpy as np\n\n\ndef sine(theta_i, theta_j, k):\n    return theta_i + k * np.sin(theta_j - theta_i)\n"
+RULE_ATTRS = ("phase_response", "swarming_law", "desync_rule")  # the root attributes that name the rules
+COPIES = {"firmware.phase_response": "builtin_copy:sine", "swarming.law": "builtin_copy:swarmalator",
+          "firmware.desync_rule": "builtin_copy:midpoint"}
 BAD = '''import inspect
 
 import numpy as np
@@ -48,9 +52,8 @@ def user_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     """A directory outside the repo on sys.path and PYTHONPATH, with rule modules in it."""
     rules_dir = tmp_path / "user_rules"
     rules_dir.mkdir()
-    (rules_dir / "my_sine.py").write_text(SINE)
     (rules_dir / "my_bad.py").write_text(BAD)
-    for example in ("ms_jump.py", "early_desync.py"):
+    for example in ("ms_jump.py", "early_desync.py", "builtin_copy.py"):
         shutil.copy(EXAMPLES / example, rules_dir / example)
     monkeypatch.syspath_prepend(str(rules_dir))
     monkeypatch.setenv("PYTHONPATH", str(rules_dir))
@@ -58,7 +61,7 @@ def user_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
 
 
 def _datasets(path: Path) -> dict[str, bytes]:
-    """Every dataset outside /provenance, as bytes, and the root attributes but the rule's name and clock times."""
+    """Every dataset outside /provenance, as bytes, and the root attributes but the rules' names and clock times."""
     out: dict[str, bytes] = {}
     with h5py.File(path) as f:
         def visit(name: str, obj: object) -> None:
@@ -68,37 +71,41 @@ def _datasets(path: Path) -> dict[str, bytes]:
                 out[name] = value.tobytes() if numeric else repr(value.tolist()).encode()
         f.visititems(visit)
         for key, value in f.attrs.items():
-            if key != "phase_response" and "wall" not in key and not key.endswith("_utc"):
+            if key not in RULE_ATTRS and "wall" not in key and not key.endswith("_utc"):
                 value = np.asarray(value)
                 out[f"@{key}"] = value.tobytes() if value.dtype.kind in "biuf" else repr(value.tolist()).encode()
     return out
 
 
-def test_a_user_rule_written_as_the_builtin_gives_the_same_file(user_dir: Path, tmp_path: Path) -> None:
-    """The sine rule copied into a user module: every dataset and attribute equal bit for bit, through cosim run."""
+def _sets(rules_: dict[str, str]) -> list[str]:
+    return [x for key, name in rules_.items() for x in ("--set", f"{key}={name}")]
+
+
+def test_user_rules_written_as_the_builtins_give_the_same_file(user_dir: Path, tmp_path: Path) -> None:
+    """The three built-ins copied into a user module: every dataset and attribute equal bit for bit, via cosim run."""
     outs = {}
-    for name in ("sine", "my_sine:sine"):
-        out = tmp_path / name.replace(":", "_")
+    for label, sets in (("builtin", []), ("copies", _sets(COPIES))):
+        out = tmp_path / label
         code = main(["run", str(CONFIGS / "n5_quincunx.toml"), "--out", str(out), "--duration", "6", "--quiet",
-                     "--set", f"firmware.phase_response={name}", "--set", "radio.loss_probability=0.1"])
+                     "--set", "radio.loss_probability=0.1", *sets])
         assert code == 0
-        outs[name] = out / "n5_quincunx.h5"
-    builtin, user = _datasets(outs["sine"]), _datasets(outs["my_sine:sine"])
+        outs[label] = out / "n5_quincunx.h5"
+    builtin, user = _datasets(outs["builtin"]), _datasets(outs["copies"])
     assert builtin.keys() == user.keys() and len(builtin) > 10
     for key, value in builtin.items():
         assert user[key] == value, key
-    with h5py.File(outs["my_sine:sine"]) as f:
-        assert f.attrs["phase_response"] == "my_sine:sine" and f.attrs["radio_loop"] == "swarm (compiled)"
+    with h5py.File(outs["copies"]) as f:
+        assert f.attrs["phase_response"] == COPIES["firmware.phase_response"]
+        assert f.attrs["swarming_law"] == COPIES["swarming.law"] and f.attrs["radio_loop"] == "swarm (compiled)"
         recorded = json.loads(f["provenance/user_rules_json"].asstr()[()])
-    expected = rules.source_sha256(rules.load("firmware.phase_response", "my_sine:sine"))
-    assert recorded == {"firmware.phase_response": {"name": "my_sine:sine", "source_sha256": expected}}
-    assert len(expected) == 64
+    expected = {key: {"name": name, "source_sha256": rules.source_sha256(rules.load(key, name))}
+                for key, name in COPIES.items()}
+    assert recorded == expected and all(len(v["source_sha256"]) == 64 for v in expected.values())
 
 
 def test_the_per_event_path_runs_user_rules_as_the_loop_does(user_dir: Path) -> None:
-    """A user phase response and desync rule: the swarm loop and the per-event path agree bit for bit."""
-    cfg = load_config(CONFIGS / "n5_quincunx.toml", ["duration_s=4.0", "firmware.phase_response=my_sine:sine",
-                                                     "firmware.desync_rule=early_desync:shift"]).config
+    """With user rules, the swarm loop and the per-event path agree bit for bit."""
+    cfg = load_config(CONFIGS / "n5_quincunx.toml", ["duration_s=4.0", *(f"{k}={v}" for k, v in COPIES.items())]).config
     worlds = [World(cfg, 3, radio_path=path) for path in ("swarm", "per_event")]
     for world in worlds:
         world.run(4.0)
@@ -124,18 +131,19 @@ def test_a_bad_user_rule_is_an_invalid_config_with_the_reason(user_dir: Path, ca
     assert reason in capsys.readouterr().err
 
 
-def test_every_rule_kind_takes_a_user_function(user_dir: Path) -> None:
-    """swarming.law and firmware.desync_rule accept package.module:function too; a wrong one is refused."""
+def test_every_rule_kind_calls_the_users_function(user_dir: Path) -> None:
+    """The user's law and desync rule are the ones called (interpreted: the same kernels, no compile)."""
     law = user_dir / "my_law.py"
     law.write_text("import numpy as np\n\n\ndef still(dx_m, dtheta, side, c):\n    return np.zeros_like(dx_m)\n")
     cfg = load_config(CONFIGS / "smoke.toml", ["swarming.law=my_law:still", "duration_s=3.0", "events=[]",
                                                "firmware.desync_rule=early_desync:shift"]).config
-    world = World(cfg, 1)
+    world = World(cfg, 1, compiled=False)
     world.run(3.0)
-    assert np.abs(world.firmware.drones.velocity_xy).max() == 0.0  # a law that never moves anyone
+    assert world.n_frames > 50 and world.firmware.drones.smooth_count.max() > 0  # pulses were heard and swarmed on
+    assert np.abs(world.firmware.drones.velocity_xy).max() == 0.0  # by a law that never moves anyone
     assert world.attrs()["swarming_law"] == "my_law:still" and world.attrs()["desync_rule"] == "early_desync:shift"
     with pytest.raises(ConfigError, match="swarming.law: trial call on small arrays failed: TypeError"):
-        load_config(CONFIGS / "smoke.toml", ["swarming.law=my_sine:sine"])
+        load_config(CONFIGS / "smoke.toml", ["swarming.law=builtin_copy:sine"])
 
 
 @pytest.mark.slow
@@ -149,7 +157,7 @@ def test_the_mirollo_strogatz_example_synchronises_by_absorption(user_dir: Path)
     cfg = load_config(CONFIGS / "smoke.toml", ["events=[]", "duration_s=10.0", "firmware.tx_schedule=primary_phase",
                                                "firmware.phase_response=ms_jump:jump", "oscillator.coupling_k=0.1",
                                                "oscillator.coupling_from=switch_on"]).config
-    world = World(cfg, 4)
+    world = World(cfg, 4, compiled=False)  # the same kernels interpreted: no compile for this rule set
     assert np.ptp(world.initial.theta) > 1.0  # random phases at first (rad; absorption merges them in the first round)
     sends: list[tuple[float, int]] = []
     world.medium.subscribe_block(lambda b: sends.extend(zip(b.t_request.tolist(), b.sender.tolist(), strict=True)))
@@ -166,7 +174,7 @@ def test_a_user_rule_runs_in_a_two_worker_sweep(user_dir: Path, tmp_path: Path,
     """The worker processes import the user's module (PYTHONPATH) and write the same runs as in process."""
     sweep = tmp_path / "s.toml"
     sweep.write_text(f'base = "{CONFIGS / "smoke.toml"}"\nseed = 2\nreplicates = 2\n'
-                     '[set]\n"firmware.phase_response" = "my_sine:sine"\n"duration_s" = 3.0\n'
+                     '[set]\n"duration_s" = 3.0\n' + "".join(f'"{k}" = "{v}"\n' for k, v in COPIES.items()) +
                      '[grid]\n"radio.loss_probability" = [0.0]\n')
     code = main(["sweep", str(sweep), "--out", str(tmp_path / "out"), "--workers", "2", "--quiet", "--json"])
     assert code == 0, capsys.readouterr().err
@@ -174,8 +182,8 @@ def test_a_user_rule_runs_in_a_two_worker_sweep(user_dir: Path, tmp_path: Path,
     assert len(files) == 2
     for path in files:
         with h5py.File(path) as f:
-            assert f.attrs["phase_response"] == "my_sine:sine"
-            assert "my_sine:sine" in f["provenance/user_rules_json"].asstr()[()]
+            assert f.attrs["phase_response"] == "builtin_copy:sine"
+            assert "builtin_copy:sine" in f["provenance/user_rules_json"].asstr()[()]
 
 
 def test_every_kernel_that_calls_a_rule_is_compiled_again_with_the_users() -> None:

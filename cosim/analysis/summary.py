@@ -29,10 +29,13 @@ WINDOW_S = 10.0
 MAX_LINK_ROWS = 2_000_000  # networkx over more links per file would dominate `cosim summary`
 
 
-def summarize(path: str | Path) -> dict[str, Any]:
-    """Compute the run's headline metrics; refuses files that are not complete results."""
+def summarize(path: str | Path, radio: xr.Dataset | None = None) -> dict[str, Any]:
+    """Compute the run's headline metrics; refuses files that are not complete results.
+
+    ``radio``: the file's frame log if the caller has opened it already (:func:`open_radio`).
+    """
     attrs = read_attrs(path)
-    ds, radio = open_dataset(path), open_radio(path)
+    ds, radio = open_dataset(path), open_radio(path) if radio is None else radio
     t = ds["time"].values
     present = ds["status"].values == Status.FLYING
     r = order_parameter(ds["phase"].values, present)

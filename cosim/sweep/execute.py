@@ -210,9 +210,10 @@ def _write_sidecar(final: Path, tail_s: float | None) -> dict[str, Any]:
     """Summarise ``final`` (and its last ``tail_s``) into its sidecar, atomically; return the record."""
     stat = final.stat()
     attrs = read_attrs(final)
-    metrics = summarize(final)
+    radio = open_radio(final)  # opened once: an xarray open costs more than a short run
+    metrics = summarize(final, radio)
     if tail_s is not None:
-        metrics.update(tail_metrics(open_radio(final), float(attrs["duration_s"]), tail_s))
+        metrics.update(tail_metrics(radio, float(attrs["duration_s"]), tail_s))
     record = {
         "result_size": stat.st_size,
         "result_mtime_ns": stat.st_mtime_ns,
