@@ -10,6 +10,7 @@ import pytest
 from cosim.config.estimation import BaseStationConfig, LighthouseConfig
 from cosim.estimation.ekf import linearize
 from cosim.estimation.imu import quat_exp, rotation
+from cosim.estimation.kernels import visible
 from cosim.estimation.lighthouse import (
     _GATE_ACCEPT,
     _GATE_WINDOW,
@@ -19,10 +20,7 @@ from cosim.estimation.lighthouse import (
     TILTS_RAD,
     BaseStation,
     deck_sensors,
-    faces_deck,
     gate_reference,
-    in_field_of_view,
-    occluded,
     sweep_angles,
     sweep_linearization,
     to_rotor_frame,
@@ -117,31 +115,50 @@ def test_deck_sensors_are_the_firmware_rectangle() -> None:
     np.testing.assert_allclose(deck_sensors(0.030, 0.015), expected)
 
 
+def _facing(position: np.ndarray, station: BaseStation) -> np.ndarray:
+    """Attitudes (n, 3, 3) whose deck normal (third column) points at the station."""
+    z = station.position - position
+    z /= np.linalg.norm(z, axis=1, keepdims=True)
+    x = np.cross(np.where(np.abs(z[:, [2]]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]]), z)
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    return np.stack([x, np.cross(z, x), z], axis=2)
+
+
+def _seen(position: np.ndarray, station: BaseStation, R: np.ndarray | None = None,
+          present: np.ndarray | None = None, occluder_radius_m: float = 0.0) -> list[bool]:
+    """:func:`cosim.estimation.kernels.visible` of flying drones at ``position`` (n, 3)."""
+    cfg = LighthouseConfig().sweep
+    n = len(position)
+    R = _facing(position, station) if R is None else R
+    present = np.ones(n, bool) if present is None else present
+    return visible(position, R, np.ones(n, bool), present, station.position, station.rotation,
+                   0.5 * cfg.horizontal_fov_rad, 0.5 * cfg.vertical_fov_rad, occluder_radius_m).tolist()
+
+
 def test_field_of_view_is_150_by_110_degrees() -> None:
     """Azimuth within +-75 deg and elevation within +-55 deg of the station's front."""
-    cfg = LighthouseConfig().sweep
     def direction(az: float, el: float) -> np.ndarray:
         a, e = math.radians(az), math.radians(el)
         return np.array([math.cos(e) * math.cos(a), math.cos(e) * math.sin(a), math.sin(e)])
-    points = np.array([direction(74, 0), direction(-76, 0), direction(0, 54), direction(0, -56), direction(-180, 0)])
-    assert in_field_of_view(points, cfg.horizontal_fov_rad, cfg.vertical_fov_rad).tolist() == \
-        [True, False, True, False, False]
+    station = STATIONS[0]
+    local = np.array([direction(74, 0), direction(-76, 0), direction(0, 54), direction(0, -56), direction(-180, 0)])
+    position = station.position + 2.0 * local @ station.rotation.T  # rotor frame -> world, 2 m out
+    assert _seen(position, station) == [True, False, True, False, False]
 
 
 def test_the_default_room_is_seen_by_both_stations() -> None:
     """Every point of |x|, |y| <= 1.5 m, z in [0.2, 2] m is inside both fields of view."""
-    cfg = LighthouseConfig().sweep
     g = np.linspace(-1.5, 1.5, 7)
     points = np.array([(x, y, z) for x in g for y in g for z in (0.2, 1.0, 2.0)])
     for station in STATIONS:
-        assert in_field_of_view(to_rotor_frame(points, station), cfg.horizontal_fov_rad, cfg.vertical_fov_rad).all()
+        assert all(_seen(points, station))
 
 
 def test_deck_must_face_the_station() -> None:
     """A level drone sees a station above it; a flipped one does not."""
     position = np.zeros((2, 3))
     R = np.stack([np.eye(3), np.diag([1.0, -1.0, -1.0])])
-    assert faces_deck(position, R, STATIONS[0]).tolist() == [True, False]
+    assert _seen(position, STATIONS[0], R) == [True, False]
 
 
 def test_occlusion_by_a_drone_on_the_line_of_sight() -> None:
@@ -150,15 +167,16 @@ def test_occlusion_by_a_drone_on_the_line_of_sight() -> None:
     target = np.array([0.0, 0.0, 1.0])
     ray = station.position - target
     on_ray = target + 0.3 * ray
-    beside = on_ray + 0.2 * np.cross(ray, [0, 0, 1.0]) / np.linalg.norm(np.cross(ray, [0, 0, 1.0]))
-    behind = target - 0.3 * ray
+    side = np.cross(ray, [0, 0, 1.0]) / np.linalg.norm(np.cross(ray, [0, 0, 1.0]))
+    beside, behind = on_ray + 0.2 * side, target - 0.3 * ray
     position = np.array([target, on_ray, beside, behind])
     present = np.array([True, True, True, True])
-    assert occluded(position, present, station, 0.07).tolist() == [True, False, False, True]
+    assert _seen(position, station, present=present, occluder_radius_m=0.07) == [False, True, True, False]
     present[1] = False
-    assert occluded(position, present, station, 0.07).tolist() == [False, False, False, True]
-    near_ray = on_ray + 0.05 * np.cross(ray, [0, 0, 1.0]) / np.linalg.norm(np.cross(ray, [0, 0, 1.0]))
-    assert occluded(np.array([target, near_ray]), np.ones(2, bool), station, 0.07)[0]
+    assert _seen(position, station, present=present, occluder_radius_m=0.07) == [True, True, True, False]
+    assert _seen(position, station, present=present) == [True, True, True, True]  # radius 0: no occlusion
+    near_ray = on_ray + 0.05 * side
+    assert not _seen(np.array([target, near_ray]), station, occluder_radius_m=0.07)[0]
 
 
 def test_gate_table_equals_the_firmware_filter_in_every_state() -> None:

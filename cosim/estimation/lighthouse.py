@@ -141,41 +141,6 @@ def sweep_linearization(local: FloatArray) -> tuple[FloatArray, FloatArray, Floa
     return alpha, gradient, r.repeat(2, axis=-1), ok
 
 
-def in_field_of_view(local: FloatArray, horizontal_fov_rad: float, vertical_fov_rad: float) -> BoolArray:
-    """Whether rotor-frame points (..., 3) are inside the station's field of view, shape (...)."""
-    x, y, z = local[..., 0], local[..., 1], local[..., 2]
-    azimuth_ok = np.abs(np.arctan2(y, x)) <= 0.5 * horizontal_fov_rad
-    return azimuth_ok & (np.abs(np.arctan2(z, np.hypot(x, y))) <= 0.5 * vertical_fov_rad)
-
-
-def faces_deck(position: FloatArray, R: FloatArray, station: BaseStation) -> BoolArray:
-    """Whether the station is above each drone's deck plane (the sensors look up), shape (m,)."""
-    return ((station.position - position) * R[:, :, 2]).sum(axis=1) > 0.0
-
-
-def occluded(position: FloatArray, present: BoolArray, station: BaseStation, radius_m: float) -> BoolArray:
-    """Whether another drone blocks each drone's line of sight to the station, shape (n,).
-
-    Drone ``j`` blocks drone ``i`` when its centre lies within ``radius_m`` of
-    the ray from the station to ``i`` and between the two. All pairs at once
-    from one matrix of direction cosines (no (n, n, 3) temporaries).
-
-    Parameters
-    ----------
-    position : every drone, shape (n, 3), m.
-    present : which drones are physically in the room (and can block), shape (n,).
-    station : the base station.
-    radius_m : blocking radius around a drone's centre, m.
-    """
-    v = position - station.position
-    d = np.sqrt((v * v).sum(axis=1))
-    along = (v / d[:, None]) @ v.T  # (i, j): distance of j along the ray to i
-    across2 = d * d - along * along  # squared distance of j from that ray
-    blocked = (across2 < radius_m * radius_m) & (along > 0.0) & (along < d[:, None]) & present
-    blocked.flat[:: position.shape[0] + 1] = False  # a drone does not block itself
-    return blocked.any(axis=1)
-
-
 # -- outlier filter (outlierFilterLighthouse.c) ----------------------------------------------
 # The firmware keeps an opening window in ms, LH_MS_PER_FRAME = 1000 / 120 = 8 (integer): +4 per
 # good angle, -8 per bad one, within [-16, 40]. The filter is closed (only good angles pass) while
