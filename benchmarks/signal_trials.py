@@ -4,7 +4,11 @@ Each trial starts ``cosim run configs/n5_quincunx.toml --duration 100000`` in a 
 sends SIGINT or SIGTERM (alternating) after a delay drawn uniformly from [--min-s, --max-s] (seeded),
 and checks what the issue asks: exit 130 / 143 within --within-s of the signal, exactly one ``error:``
 line on stderr, nothing on stdout, and in the output directory either nothing or one ``.part`` whose
-status is ``interrupted``. Prints one line per failed trial and a summary; exit 1 if any failed.
+status is ``interrupted``. Until the signal it watches the process's caught-signal mask
+(``SigCgt`` in ``/proc/PID/status``, Linux): cosim's handler is in place once SIGTERM is caught
+(CPython itself catches only SIGINT), which says how long the interpreter took to reach cosim's
+first statement and whether the signal came before it. Prints one line per failed trial and a
+summary; exit 1 if any failed.
 
     .venv/bin/python benchmarks/signal_trials.py --trials 200
 """
@@ -26,7 +30,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 COSIM = Path(sys.executable).parent / "cosim"
 CONFIG = ROOT / "configs" / "n5_quincunx.toml"
-CODES = {signal.SIGINT: 130, signal.SIGTERM: 143}
+CODES: dict[int, int] = {signal.SIGINT: 130, signal.SIGTERM: 143}
+POLL_S = 0.002  # how often the caught-signal mask is read until cosim's handler is in place
 
 
 @dataclass(frozen=True)
@@ -40,6 +45,7 @@ class Trial:
     stdout: str
     stderr: str
     left: dict[str, str]  # file name -> status ("" for a file that is not a .part)
+    handler_s: float | None  # start to cosim's handler in place; None: not yet when the signal was sent
 
     def problems(self, within_s: float) -> list[str]:
         """Every way this trial missed the acceptance; empty if it met it."""
@@ -69,13 +75,35 @@ def part_status(path: Path) -> str:
         return "unreadable"
 
 
+def catches_sigterm(pid: int) -> bool:
+    """Whether process ``pid`` has a handler for SIGTERM (its ``SigCgt`` mask; False if it cannot be read)."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return False
+    mask = next((int(line.split()[1], 16) for line in status.splitlines() if line.startswith("SigCgt:")), 0)
+    return bool(mask >> (signal.SIGTERM - 1) & 1)
+
+
+def wait_for_handler(pid: int, started: float, delay_s: float) -> float | None:
+    """Sleep until ``started + delay_s``, noting when ``pid`` first catches SIGTERM (None: not by then)."""
+    while time.monotonic() < started + delay_s:
+        if catches_sigterm(pid):
+            ready = time.monotonic() - started
+            time.sleep(max(0.0, started + delay_s - time.monotonic()))
+            return ready
+        time.sleep(POLL_S)
+    return time.monotonic() - started if catches_sigterm(pid) else None
+
+
 def trial(signum: int, delay_s: float, out: Path, timeout_s: float) -> Trial:
     """Run, signal after ``delay_s``, wait for the exit."""
+    started = time.monotonic()
     proc = subprocess.Popen(
         [str(COSIM), "run", str(CONFIG), "--duration", "100000", "--out", str(out), "--quiet"],
         stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # as from a terminal
-    time.sleep(delay_s)
+    handler_s = wait_for_handler(proc.pid, started, delay_s)
     proc.send_signal(signum)
     sent = time.monotonic()
     try:
@@ -85,7 +113,7 @@ def trial(signum: int, delay_s: float, out: Path, timeout_s: float) -> Trial:
         stdout, stderr = proc.communicate()
     after = time.monotonic() - sent
     left = {p.name: part_status(p) for p in out.iterdir()} if out.exists() else {}
-    return Trial(signum, delay_s, proc.returncode, after, stdout.decode(), stderr.decode(), left)
+    return Trial(signum, delay_s, proc.returncode, after, stdout.decode(), stderr.decode(), left, handler_s)
 
 
 def main() -> int:
@@ -97,19 +125,31 @@ def main() -> int:
     p.add_argument("--seed", type=int, default=15)
     a = p.parse_args()
     delays = np.random.default_rng(a.seed).uniform(a.min_s, a.max_s, a.trials)
-    failed, slowest = 0, 0.0
+    trials: list[Trial] = []
     with tempfile.TemporaryDirectory(prefix="cosim-signals-") as tmp:
         for i, delay in enumerate(delays):
             signum = (signal.SIGINT, signal.SIGTERM)[i % 2]
             t = trial(signum, float(delay), Path(tmp) / f"t{i}", timeout_s=30.0)
-            slowest = max(slowest, t.exit_after_s)
+            trials.append(t)
             problems = t.problems(a.within_s)
             if problems:
-                failed += 1
-                print(f"trial {i} ({signal.Signals(signum).name} at {delay:.2f} s): {'; '.join(problems)}")
+                early = "" if t.handler_s is not None else ", before cosim's handler"
+                print(f"trial {i} ({signal.Signals(signum).name} at {delay:.2f} s{early}): {'; '.join(problems)}")
             sys.stdout.flush()
-    print(f"{a.trials - failed}/{a.trials} trials met the acceptance (slowest exit {slowest:.2f} s after the signal)")
-    return 1 if failed else 0
+    print(summary(trials, a.within_s))
+    return 1 if any(t.problems(a.within_s) for t in trials) else 0
+
+
+def summary(trials: list[Trial], within_s: float) -> str:
+    """Trials met, the slowest exit, and how long start-up took until cosim's handler was in place."""
+    met = sum(not t.problems(within_s) for t in trials)
+    early = [t for t in trials if t.handler_s is None]
+    ready = np.array([t.handler_s for t in trials if t.handler_s is not None])
+    startup = (f"cosim's handler in place {1e3 * np.median(ready):.0f} ms after the start (median; max "
+               f"{1e3 * ready.max():.0f} ms)" if ready.size else "cosim's handler never seen in place")
+    return (f"{met}/{len(trials)} trials met the acceptance (slowest exit "
+            f"{max(t.exit_after_s for t in trials):.2f} s after the signal); {startup}; "
+            f"{len(early)} signals came before it, {sum(not t.problems(within_s) for t in early)} of them met it")
 
 
 if __name__ == "__main__":

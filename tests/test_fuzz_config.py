@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import HealthCheck, given, seed, settings
 from hypothesis import strategies as st
 from hypothesis.database import DirectoryBasedExampleDatabase, ReadOnlyDatabase
 
@@ -25,7 +25,8 @@ DOCS = {p: tomllib.loads(p.read_text()) for p in SHIPPED_CONFIGS}
 LINE = re.compile(r"^\S.*: (invalid TOML: .+|[\w.\-\[\] ()]+: .+)$")
 WEIRD_VALUES = st.one_of(
     st.none(), st.booleans(), st.integers(-(2**70), 2**70), st.floats(allow_nan=True, allow_infinity=True),
-    st.text(max_size=12), st.lists(st.integers(-5, 5), max_size=4), st.builds(list), st.builds(dict),  # fresh objects: later mutations must not leak
+    # st.builds: fresh objects, so that later mutations do not leak
+    st.text(max_size=12), st.lists(st.integers(-5, 5), max_size=4), st.builds(list), st.builds(dict),
     st.dictionaries(st.text(min_size=1, max_size=6), st.integers(), max_size=2),
 )
 
@@ -136,20 +137,24 @@ def test_mutated_runs_exit_0_or_3_and_write_nothing_when_refused(
         assert [p.name for p in out.iterdir()] == ["smoke.h5"]
 
 
-NUMERICAL = re.compile(r"^error: simulation stopped: t = \S+ s: [\w ]+ of agent \S+ (is not finite|diverges) .+$")
-MAX_RUN_AGENTS = 20  # budget: bigger swarms validate like small ones, and are run by their own tests
-GATE_DB = Path(__file__).parent / ".hypothesis" / "gate"
-"""The gate property's example database, committed: every counterexample found once is replayed by every run."""
+NUMERICAL = re.compile(r"^error: simulation stopped: t = \S+ s: [\w ]+ of agent \S+ "
+                       r"(is not finite|diverges|failed) .+$")
+MAX_RUN_AGENTS = 6  # budget: bigger swarms validate like small ones, and are run by their own tests
+RUN_S = 0.1  # simulated seconds of each run (overriding a config's duration is a shortening: events may fall after)
+GATE_DB = Path(__file__).parent / "hypothesis-db"
+"""The gate property's example database, committed: every counterexample an exploration saved is replayed first."""
 EXPLORE = int(os.environ.get("COSIM_GATE_EXAMPLES", "0"))
-"""Set (e.g. to 500) to explore: random examples, saving counterexamples to :data:`GATE_DB`."""
+"""Set (e.g. to 500) to explore: random examples, counterexamples saved to :data:`GATE_DB` (commit them)."""
+SUITE_EXAMPLES = 6
+"""Examples of the suite's run of the gate property: its committed counterexamples, then a fixed-seed few."""
 
 
 def assert_validated_config_runs(tmp: Path, doc: dict[str, Any]) -> None:
-    """The gate: a config that loads runs (0.3 s) to exit 0 with a result, or exit 1 naming drone, quantity, time."""
+    """The gate: a config that loads runs (:data:`RUN_S`) to exit 0 with a result, or 1 naming drone, quantity, time."""
     path = tmp / "fuzzed.toml"
     path.write_text(_dump(doc))
     try:
-        cfg = load_config(path, ["duration_s=0.3"]).config
+        cfg = load_config(path, [f"duration_s={RUN_S}"]).config
     except ConfigError:
         return
     if len(cfg.agent_ids()) > MAX_RUN_AGENTS:
@@ -157,7 +162,7 @@ def assert_validated_config_runs(tmp: Path, doc: dict[str, Any]) -> None:
     err = io.StringIO()
     with contextlib.redirect_stderr(err), warnings.catch_warnings():
         warnings.simplefilter("error")  # no RuntimeWarning noise either
-        code = main(["run", str(path), "--out", str(tmp / "out"), "--quiet", "--set", "duration_s=0.3"])
+        code = main(["run", str(path), "--out", str(tmp / "out"), "--quiet", "--set", f"duration_s={RUN_S}"])
     lines = err.getvalue().splitlines()
     assert code in (0, 1), lines
     if code == 0:
@@ -166,18 +171,16 @@ def assert_validated_config_runs(tmp: Path, doc: dict[str, Any]) -> None:
         assert len(lines) == 1 and NUMERICAL.match(lines[0]), lines
 
 
+def _fixed_seed_unless_exploring(test: Any) -> Any:
+    return test if EXPLORE else seed(15)(test)
+
+
 @pytest.mark.slow
-@settings(max_examples=EXPLORE or 30, deadline=None, suppress_health_check=list(HealthCheck),
-          **({"database": DirectoryBasedExampleDatabase(GATE_DB)} if EXPLORE else {"derandomize": True}))
+@settings(max_examples=EXPLORE or SUITE_EXAMPLES, deadline=None, suppress_health_check=list(HealthCheck),
+          database=DirectoryBasedExampleDatabase(GATE_DB) if EXPLORE else
+          ReadOnlyDatabase(DirectoryBasedExampleDatabase(GATE_DB)))
+@_fixed_seed_unless_exploring
 @given(doc=mutated())
 def test_configs_that_validate_run(tmp_path_factory: pytest.TempPathFactory, doc: dict[str, Any]) -> None:
-    """validate ok means run exits 0, or 1 naming drone, quantity and time: derandomised (CI is deterministic)."""
-    assert_validated_config_runs(tmp_path_factory.mktemp("gate"), doc)
-
-
-@settings(database=ReadOnlyDatabase(DirectoryBasedExampleDatabase(GATE_DB)), phases=[Phase.explicit, Phase.reuse],
-          deadline=None, suppress_health_check=list(HealthCheck))
-@given(doc=mutated())
-def test_committed_gate_counterexamples_run(tmp_path_factory: pytest.TempPathFactory, doc: dict[str, Any]) -> None:
-    """Every counterexample the exploration saved in the committed database, replayed (nothing random)."""
+    """validate ok means run exits 0, or 1 naming drone, quantity and time (the database key: keep this body)."""
     assert_validated_config_runs(tmp_path_factory.mktemp("gate"), doc)

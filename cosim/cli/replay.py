@@ -90,7 +90,9 @@ def add_commands(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace, _argv: list[str]) -> int:
     """Check, print and (unless ``--dry-run``) fly; returns the exit code (one ``error:`` line on failure)."""
-    previous = signal.signal(signal.SIGTERM, _terminate)  # before take-off, SIGTERM stops as Ctrl-C does
+    # before take-off, Ctrl-C and SIGTERM raise KeyboardInterrupt here (cosim.cli.main's handler would exit at once)
+    previous = {s: signal.signal(s, h) for s, h in ((signal.SIGINT, signal.default_int_handler),
+                                                    (signal.SIGTERM, _terminate))}
     try:
         return _run(args)
     except KeyboardInterrupt as exc:  # only before the flight: in flight, fly() lands first and reports
@@ -98,7 +100,8 @@ def run(args: argparse.Namespace, _argv: list[str]) -> int:
         code = ExitCode.TERMINATED if name == "SIGTERM" else ExitCode.INTERRUPTED
         return _fail(code, f"interrupted ({name}) before take-off; nothing flew")
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
 
 
 def _terminate(signum: int, _frame: Any) -> None:

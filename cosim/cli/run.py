@@ -9,7 +9,9 @@ from pathlib import Path
 from typing import Any
 
 from cosim.cli.exits import ExitCode
+from cosim.config.events import events_after_end
 from cosim.config.loader import ConfigError, LoadedConfig, load_config
+from cosim.config.models import SimConfig
 from cosim.core.messages import one_line
 
 
@@ -54,8 +56,14 @@ def validate_command(args: argparse.Namespace, _argv: list[str]) -> ExitCode:
         return ExitCode.CONFIG
     cfg = loaded.config
     print(f"{args.config}: ok ({len(cfg.agent_ids())} agents, {cfg.duration_s} s, "
-          f"{cfg.firmware.tx_schedule.value}, {cfg.radio.medium.value} medium)")
+          f"{cfg.firmware.tx_schedule.value}, {cfg.radio.medium.value} medium){_late_note(cfg)}")
     return ExitCode.OK
+
+
+def _late_note(cfg: SimConfig) -> str:
+    """``; after the end, never happening: events.N (...)`` for a shortened run's later events, else ""."""
+    late = events_after_end(cfg.events, cfg.duration_s)
+    return f"; after the end, never happening: {', '.join(late)}" if late else ""
 
 
 def run_command(args: argparse.Namespace, argv: list[str]) -> ExitCode:
@@ -88,7 +96,7 @@ def run_command(args: argparse.Namespace, argv: list[str]) -> ExitCode:
         print(report.to_json())
     elif not args.quiet:
         print(f"wrote {report.output} ({report.sim_time_s:g} sim-s in {report.wall_time_s:.2f} s wall, "
-              f"{report.n_frames} frames)", file=sys.stderr)
+              f"{report.n_frames} frames){_late_note(loaded.config)}", file=sys.stderr)
     return ExitCode.OK
 
 

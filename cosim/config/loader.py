@@ -7,6 +7,7 @@ Every problem is collected and reported at once, one line each, as
 from __future__ import annotations
 
 import difflib
+import math
 import tomllib
 import typing
 from dataclasses import dataclass
@@ -15,6 +16,7 @@ from typing import Any
 
 from pydantic import BaseModel, ValidationError
 
+from cosim.config.events import WRITTEN_DURATION
 from cosim.config.models import SimConfig
 
 
@@ -55,10 +57,26 @@ def load_config(path: str | Path, overrides: typing.Sequence[str] = ()) -> Loade
     if not data:
         raise ConfigError([f"{path}: the file sets nothing (an empty config would run 60 s of defaults; "
                            "write at least name = \"...\")"])
-    errors = [f"{path}: {line}" for line in apply_overrides(data, overrides)]
-    if errors:
-        raise ConfigError(errors)
-    return LoadedConfig(validate_data(data, str(path)), path, text, tuple(overrides))
+    return LoadedConfig(overridden(data, overrides, str(path)), path, text, tuple(overrides))
+
+
+def overridden(data: dict[str, Any], overrides: typing.Sequence[str], source: str) -> SimConfig:
+    """Apply ``overrides`` to the parsed document ``data`` (in place) and validate it.
+
+    A run the overrides shorten keeps the events between its new end and the ``duration_s``
+    the document writes (the end-of-run rule, :mod:`cosim.config.events`).
+
+    Raises
+    ------
+    ConfigError
+        With every problem, each line starting with ``source``.
+    """
+    written = data.get("duration_s", SimConfig.model_fields["duration_s"].default)
+    problems = apply_overrides(data, overrides)
+    if problems:
+        raise ConfigError([f"{source}: {line}" for line in problems])
+    is_number = isinstance(written, int | float) and not isinstance(written, bool) and math.isfinite(written)
+    return validate_data(data, source, float(written) if is_number else None)
 
 
 def read_toml(path: Path) -> tuple[str, dict[str, Any]]:
@@ -75,10 +93,15 @@ def read_toml(path: Path) -> tuple[str, dict[str, Any]]:
         raise ConfigError([f"{path}: invalid TOML: arrays or tables nested too deeply"]) from None
 
 
-def validate_data(data: dict[str, Any], source: str) -> SimConfig:
-    """Validate a parsed TOML document, raising :class:`ConfigError` with all problems."""
+def validate_data(data: dict[str, Any], source: str, written_duration_s: float | None = None) -> SimConfig:
+    """Validate a parsed TOML document, raising :class:`ConfigError` with all problems.
+
+    ``written_duration_s``: the ``duration_s`` of the document before overrides shortened it
+    (:func:`overridden`); events up to it are allowed.
+    """
+    context = None if written_duration_s is None else {WRITTEN_DURATION: written_duration_s}
     try:
-        return SimConfig.model_validate(data)
+        return SimConfig.model_validate(data, context=context)
     except ValidationError as exc:
         raise ConfigError([f"{source}: {line}" for line in format_errors(exc)]) from None
 

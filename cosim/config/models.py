@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Annotated, Final, Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, ValidationInfo, model_validator
 
 from cosim.config.base import (
     MAX_COORDINATE_M,
@@ -28,6 +28,7 @@ from cosim.config.base import (
     check_ge_agents,
 )
 from cosim.config.estimation import LighthouseConfig
+from cosim.config.events import WRITTEN_DURATION, EventConfig, check_inside, check_timeline
 from cosim.config.flight import ControllerConfig, DisturbanceConfig, QuadrotorConfig
 from cosim.config.reference_models import PulseCoupledConfig, SwarmalatorConfig
 from cosim.config.user_rules import DesyncRuleName, LawRule, PhaseResponseRule
@@ -40,7 +41,7 @@ from cosim.config.variants import (
     DynamicsKind,
     EstimatorKind,
     EventKind,
-    FailMode,
+    FailMode,  # noqa: F401  (re-exported: the dynamics import it from here)
     FormationKind,
     MediumKind,
     Model,
@@ -306,28 +307,6 @@ class RecordConfig(Cfg):
     outcome_matrix_max_cells: Annotated[int, Field(ge=0)] = 200_000_000
 
 
-class EventConfig(Cfg):
-    """A timed scenario event."""
-
-    at_s: NonNegFloat
-    kind: Lax[EventKind]
-    drone: AgentId
-    mode: Lax[FailMode] = FailMode.LAND
-    position_m: Vec3 | None = None
-    phase_rad: Annotated[float, Field(ge=0, lt=6.283185307179586)] | None = None
-    frequency_hz: PositiveFloat | None = None
-
-    @model_validator(mode="after")
-    def _check(self) -> EventConfig:
-        if self.kind == EventKind.SET_FREQUENCY and self.frequency_hz is None:
-            raise ValueError("a set_frequency event needs frequency_hz")
-        if self.kind != EventKind.SET_FREQUENCY and self.frequency_hz is not None:
-            raise ValueError(f"frequency_hz is only used by set_frequency events (kind is {self.kind.value!r})")
-        if self.kind != EventKind.JOIN and (self.position_m is not None or self.phase_rad is not None):
-            raise ValueError(f"position_m and phase_rad are only used by join events (kind is {self.kind.value!r})")
-        return self
-
-
 class SimConfig(Cfg):
     """One simulation run."""
 
@@ -350,7 +329,7 @@ class SimConfig(Cfg):
     pulse_coupled: PulseCoupledConfig = PulseCoupledConfig()
 
     @model_validator(mode="after")
-    def _check(self) -> SimConfig:
+    def _check(self, info: ValidationInfo) -> SimConfig:
         if self.model != Model.DRONE and self.events:
             raise ValueError(f"scenario events apply to the drone model only (model is {self.model.value!r})")
         if self.name.endswith((".h5", ".part")):
@@ -359,26 +338,11 @@ class SimConfig(Cfg):
         if phases is not None and len(phases) != self.formation.n_drones:
             raise ValueError(f"oscillator.initial_phases_rad must give one phase per formation drone "
                              f"({self.formation.n_drones}), got {len(phases)}")
-        self._check_event_timeline()
+        check_timeline(self.events, self.initial_ids())
         if self.radio.gilbert_elliott is not None:  # the medium's rule, checked here so that what validates runs
             check_ge_agents(len(self.agent_ids()))
+        check_inside(self.events, self.duration_s, (info.context or {}).get(WRITTEN_DURATION))
         return self
-
-    def _check_event_timeline(self) -> None:
-        present = {agent: True for agent in self.initial_ids()}
-        for event in sorted(self.events, key=lambda e: e.at_s):
-            known = event.drone in present
-            if event.kind == EventKind.JOIN:
-                if known and present[event.drone]:
-                    raise ValueError(f"event join at {event.at_s} s: drone {event.drone!r} is already in the swarm")
-                present[event.drone] = True
-            elif not known:
-                raise ValueError(f"event {event.kind.value} at {event.at_s} s: unknown drone {event.drone!r}")
-            elif not present[event.drone]:
-                raise ValueError(f"event {event.kind.value} at {event.at_s} s: "
-                                 f"drone {event.drone!r} is not in the swarm then")
-            elif event.kind in (EventKind.FAIL, EventKind.LEAVE):
-                present[event.drone] = False
 
     def initial_ids(self) -> list[str]:
         """Ids of the agents present from the start, in agent order."""

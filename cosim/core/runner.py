@@ -27,6 +27,7 @@ from typing import Any
 from tqdm import tqdm
 
 import cosim
+from cosim.config.events import events_after_end
 from cosim.config.loader import LoadedConfig
 from cosim.config.models import SCHEMA_VERSION, Model, SimConfig
 from cosim.core import interrupt
@@ -184,6 +185,8 @@ def _root_attrs(cfg: SimConfig, entropy: int) -> dict[str, Any]:
         "seed_entropy": str(entropy),
         "run_name": cfg.name,
         "duration_s": cfg.duration_s,
+        # a shortened run keeps the file's later events, which never happen (cosim.config.events)
+        "events_after_end": "; ".join(events_after_end(cfg.events, cfg.duration_s)) or "none",
         "outcome_flag_meanings": FLAG_MEANINGS,
     }
 

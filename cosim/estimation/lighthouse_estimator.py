@@ -43,6 +43,7 @@ from cosim.config.models import SimConfig
 from cosim.core.jit import Bound, code_name, use_compiled
 from cosim.core.rng import stream
 from cosim.core.state import FloatArray, Status, SwarmState
+from cosim.core.world_record import NumericalError
 from cosim.estimation.draws import Draws
 from cosim.estimation.ekf import POS, VEL, EkfParams
 from cosim.estimation.imu import Imu, rotation
@@ -89,7 +90,7 @@ class LighthouseEstimator:
     def __init__(self, cfg: SimConfig, state: SwarmState, entropy: int, compiled: bool | None = None) -> None:
         lh = cfg.estimator.lighthouse
         n = state.n_agents
-        self.state, self.cfg = state, lh
+        self.state, self.cfg, self._ids = state, lh, cfg.agent_ids()
         self.compiled = use_compiled(compiled)
         self.params = EkfParams.from_config(lh.ekf, cfg.dynamics.gravity_m_s2)
         self.stations = [BaseStation.from_config(b) for b in lh.base_stations]
@@ -251,4 +252,24 @@ class LighthouseEstimator:
         for draws, k in zip(self._draws, self._need, strict=True):
             draws.reserve(k)
         self._truth.t[0] = t
-        self._tick()
+        try:
+            self._tick()
+        except ArithmeticError as exc:  # e.g. ZeroDivisionError: a singular innovation in the joint update
+            raise self._failure(t, f"{type(exc).__name__} in the filter ({exc})") from None
+        if not (np.isfinite(self.x).all() and np.isfinite(self.P).all()):
+            raise self._failure(t, "the filter diverged")
+
+    def _failure(self, t: float, why: str) -> NumericalError:
+        """The run's end at ``t``: the first drone whose filter state, else covariance, is not finite.
+
+        If both are finite (an exception before any value went bad), the flying drone whose
+        estimate is farthest from its truth: the kernel does not say which drone it was updating.
+        """
+        for quantity, values in (("EKF state", self.x), ("EKF covariance", self.P.reshape(len(self.P), -1))):
+            bad = np.flatnonzero(~np.isfinite(values).all(axis=1))
+            if bad.size:
+                return NumericalError(f"t = {t:.6g} s: {quantity} of agent {self._ids[bad[0]]} is not finite ({why})")
+        error = np.where(self._flying, np.linalg.norm(self.x[:, POS] - self.state.position, axis=1), -1.0)
+        worst = int(np.argmax(error))
+        return NumericalError(f"t = {t:.6g} s: EKF update of agent {self._ids[worst]} failed, its estimate "
+                              f"{error[worst]:.3g} m from the truth (the farthest); {why}")

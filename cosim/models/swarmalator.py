@@ -18,6 +18,7 @@ import simpy
 from scipy.integrate import solve_ivp
 
 from cosim.config.models import Model, SimConfig
+from cosim.core import interrupt
 from cosim.core.kernel import call_every, run_until
 from cosim.core.rng import stream
 from cosim.core.state import FloatArray, Status
@@ -113,6 +114,7 @@ class SwarmalatorModel:
     def rhs(self, _t: float, y: FloatArray) -> FloatArray:
         """``dy/dt`` of the state ``y = (x.ravel(), theta)``, shape (n (d + 1),)."""
         p = self.p
+        interrupt.check()  # a stiff segment can take minutes: a recorded SIGINT / SIGTERM stops it here
         # an overflow or a coincidence shows as a non-finite state, which state() reports with agent and time
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             xdot, thetadot = swarmalator_rhs(

@@ -40,7 +40,7 @@ from typing import Annotated, Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from cosim.config.loader import ConfigError, LoadedConfig, apply_overrides, load_config, read_toml, validate_data
+from cosim.config.loader import ConfigError, LoadedConfig, load_config, overridden, read_toml
 
 RESERVED_KEYS = ("name", "seed")  # the sweep sets these for every run
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,150}$"
@@ -188,11 +188,7 @@ def build_config(text: str, source: str, overrides: Sequence[str]) -> LoadedConf
     ConfigError
         With every problem, each line starting with ``source``.
     """
-    data = tomllib.loads(text)
-    problems = apply_overrides(data, overrides)
-    if problems:
-        raise ConfigError([f"{source}: {line}" for line in problems])
-    return LoadedConfig(validate_data(data, source), Path(source), text, tuple(overrides))
+    return LoadedConfig(overridden(tomllib.loads(text), overrides, source), Path(source), text, tuple(overrides))
 
 
 def load_sweep(path: str | Path) -> Sweep:
