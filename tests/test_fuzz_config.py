@@ -145,7 +145,7 @@ GATE_DB = Path(__file__).parent / "hypothesis-db"
 """The gate property's example database, committed: every counterexample an exploration saved is replayed first."""
 EXPLORE = int(os.environ.get("COSIM_GATE_EXAMPLES", "0"))
 """Set (e.g. to 500) to explore: random examples, counterexamples saved to :data:`GATE_DB` (commit them)."""
-SUITE_EXAMPLES = 6
+SUITE_EXAMPLES = 20
 """Examples of the suite's run of the gate property: its committed counterexamples, then a fixed-seed few."""
 
 
