@@ -9,9 +9,20 @@ import pandas as pd
 import pytest
 from scipy.optimize import brentq
 
-from cosim.analysis.outcomes import label_runs, outcome_map, paper_likelihood, variant_label, wilson_interval
-from cosim.analysis.summary import summarize
-from tests.conftest import CONFIGS, RunFn
+from cosim.analysis.outcomes import (
+    label_runs,
+    markdown,
+    markdown_likelihood,
+    outcome_map,
+    paper_likelihood,
+    variant_label,
+    wilson_interval,
+)
+from cosim.analysis.summary import formation_as_estimate_bias, summarize
+from cosim.config.loader import load_config
+from tests.conftest import CONFIGS, ROOT, RunFn
+
+COMMITTED_MAP = ROOT / "analysis" / "paper_outcomes.csv"  # the full grid's outcome map, read by the notebook
 
 
 def _score_root(k: int, n: int, z: float, upper: bool) -> float:
@@ -45,12 +56,12 @@ def test_variant_labels() -> None:
         variant_label("median", 0.8, 10)
 
 
-def _table() -> pd.DataFrame:
+def _table(losses: tuple[float, ...] = (0.1, 0.3)) -> pd.DataFrame:
     """A made-up sweep table: two cells (loss 0.1, 0.3) x the five variants x 4 replicates."""
     variants = [("none", 0.8, 10), ("exponential", 0.8, 10), ("exponential", 0.2, 10),
                 ("moving_average", 0.8, 10), ("moving_average", 0.8, 20)]
     rows = []
-    for cell, loss in enumerate((0.1, 0.3)):
+    for cell, loss in enumerate(losses):
         for v, (kind, alpha, window) in enumerate(variants):
             for r in range(4):
                 final = "quincunx" if (v == 0) == (r < 3) else ("pentagon" if r % 2 else "ring")
@@ -58,7 +69,8 @@ def _table() -> pd.DataFrame:
                              "swarming.smoothing": kind, "swarming.smoothing_alpha": alpha,
                              "swarming.smoothing_window": window, "formation_final": final,
                              "pentagon_time_s": 40.0 + r if final == "pentagon" else math.nan,
-                             "distance_am_std_m": 0.01 * r, "distance_am_gm_ratio": 1.03})
+                             "distance_am_std_m": 0.01 * r, "distance_am_gm_ratio": 1.03,
+                             "sync_time_s": 1.0 + r})
     rows.append(dict(rows[-1], status="failed", formation_final=""))
     return pd.DataFrame(rows)
 
@@ -73,7 +85,17 @@ def test_outcome_map_counts_each_cell_and_variant() -> None:
     assert (none["lo_quincunx"], none["hi_quincunx"]) == pytest.approx(wilson_interval(3, 4))
     ma = table[(table["variant"] == "MA 20") & (table["cell"] == "base")].iloc[0]
     assert (ma["p_pentagon"], ma["p_ring"], ma["p_left_quincunx"]) == (0.25, 0.5, 0.75)
-    assert ma["pentagon_time_median_s"] == 41.0
+    assert ma["pentagon_time_median_s"] == 41.0 and ma["sync_time_median_s"] == 2.5
+    assert ma["where"] == "made_up: base"
+
+
+def test_cells_are_named_against_the_sweeps_base_config() -> None:
+    """A sweep that never runs its base's value names every cell by its change (the first point is no base)."""
+    base = load_config(CONFIGS / "n5_quincunx.toml").config  # radio.loss_probability = 0.1
+    runs = label_runs(_table((0.3, 0.5)), "paper_outcomes_grid", base)
+    assert list(dict.fromkeys(runs["cell"])) == ["loss_probability=0.3", "loss_probability=0.5"]
+    assert list(dict.fromkeys(label_runs(_table((0.3, 0.5)), "x")["cell"])) == ["base", "loss_probability=0.5"]
+    assert outcome_map(runs)["where"].iloc[0] == "grid: loss_probability=0.3"
 
 
 def test_paper_likelihood_multiplies_the_five_observations() -> None:
@@ -81,8 +103,31 @@ def test_paper_likelihood_multiplies_the_five_observations() -> None:
     strict = paper_likelihood(table)
     # none stays with 3/4; each smoothing forms the pentagon with 1/4 (2/4 + the ring 1/4 when lenient)
     np.testing.assert_allclose(strict["p_all_five"], 0.75 * 0.25**4)
+    np.testing.assert_allclose(strict["p_upper"], wilson_interval(3, 4)[1] * wilson_interval(1, 4)[1] ** 4)
     np.testing.assert_allclose(paper_likelihood(table, lenient=True)["p_all_five"], 0.75**5)
     assert strict["weakest"].iloc[0] == "EMA 0.8"
+
+
+def test_a_placement_run_read_as_estimate_bias_is_back_on_its_spots(run: RunFn) -> None:
+    """Drones that do not move, placed 0.3 m off a quincunx: out of it as placed, in it exactly once re-read."""
+    path = run(CONFIGS / "n5_quincunx.toml", "formation.placement_error_m=0.3", "swarming.velocity_gain_per_s=0.0",
+               "takeoff.landing_s=0.0", duration=3.0)
+    assert summarize(path)["formation_final"] != "quincunx"
+    reread = formation_as_estimate_bias(path)
+    assert reread["formation_final"] == "quincunx"
+    assert reread["distance_am_gm_ratio"] == pytest.approx(1.03500, abs=1e-5)  # the exact quincunx's AM/GM
+    assert reread["distance_am_std_m"] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_the_docs_table_is_the_committed_full_grid() -> None:
+    """docs/paper_outcomes.md shows the committed map (every cell >= 50 seeds), as the notebook prints it."""
+    table = pd.read_csv(COMMITTED_MAP)
+    assert (table["n"] >= 50).all()
+    shares = table[[f"p_{f}" for f in ("pentagon", "quincunx", "ring", "other")]].sum(axis=1)
+    np.testing.assert_allclose(shares, 1.0, atol=1e-9)
+    docs = (ROOT / "docs" / "paper_outcomes.md").read_text()
+    for line in [*markdown(table).splitlines(), *markdown_likelihood(table).splitlines()]:
+        assert line in docs, f"docs/paper_outcomes.md lacks {line!r}"
 
 
 @pytest.mark.slow

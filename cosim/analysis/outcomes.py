@@ -9,12 +9,17 @@ groups it by cell (the varied keys other than the smoothing) and variant
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from functools import reduce
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
 
 from cosim.analysis.formation import Formation
+
+if TYPE_CHECKING:
+    from pydantic import BaseModel
 
 SMOOTHING_KEYS = ("swarming.smoothing", "swarming.smoothing_alpha", "swarming.smoothing_window")
 VARIANTS = ("none", "EMA 0.8", "EMA 0.2", "MA 10", "MA 20")
@@ -45,28 +50,30 @@ def variant_label(smoothing: str, alpha: float, window: int) -> str:
     raise ValueError(f"unknown swarming.smoothing {smoothing!r}")
 
 
-def label_runs(table: pd.DataFrame, sweep: str) -> pd.DataFrame:
+def label_runs(table: pd.DataFrame, sweep: str, base: BaseModel | None = None) -> pd.DataFrame:
     """The complete runs of one sweep's table, with ``sweep``, ``cell`` and ``variant`` columns.
 
     ``cell`` names the varied keys other than the smoothing whose values differ
-    from those of the sweep's first grid point (``key=value``, last part of
-    the dotted key, joined by ``, ``), ``base`` for the first point's own cell.
+    from ``base`` (the sweep's base config; default: the sweep's first grid
+    point) as ``key=value`` (last part of the dotted key, joined by ``, ``),
+    ``base`` where none does.
     """
     missing = [k for k in SMOOTHING_KEYS if k not in table.columns]
     if missing:
         raise ValueError(f"sweep {sweep!r} does not vary the smoothing: no column {missing}")
     cell_keys = [k for k in _varied_keys(table) if k not in SMOOTHING_KEYS]
     first = table.loc[table["point"] == table["point"].min(), cell_keys].iloc[0]
+    reference = first.to_dict() if base is None else {k: reduce(getattr, k.split("."), base) for k in cell_keys}
     done = table[table["status"] == "complete"].copy()
     done["sweep"] = sweep
     done["variant"] = [variant_label(*row) for row in done[list(SMOOTHING_KEYS)].itertuples(index=False)]
-    done["cell"] = [_cell_label(dict(zip(cell_keys, row, strict=True)), first) for row in
+    done["cell"] = [_cell_label(dict(zip(cell_keys, row, strict=True)), reference) for row in
                     done[cell_keys].itertuples(index=False)]
     return done
 
 
-def _cell_label(values: dict[str, object], first: pd.Series) -> str:
-    changed = [f"{key.rsplit('.', 1)[-1]}={value}" for key, value in values.items() if value != first[key]]
+def _cell_label(values: dict[str, object], reference: Mapping[str, object]) -> str:
+    changed = [f"{key.rsplit('.', 1)[-1]}={value}" for key, value in values.items() if value != reference[key]]
     return ", ".join(changed) or "base"
 
 
@@ -74,17 +81,18 @@ def outcome_map(runs: pd.DataFrame) -> pd.DataFrame:
     """Outcome probabilities per (sweep, cell, variant), with 95 % Wilson intervals.
 
     Columns: ``n``; for each formation ``p_<name>``, ``lo_<name>``, ``hi_<name>``;
-    ``left_quincunx`` (pentagon or ring, i.e. the centre drone went out) with its
+    ``where`` (:func:`where`); ``left_quincunx`` (pentagon or ring, i.e. the centre drone went out) with its
     interval; ``pentagon_time_median_s`` over the runs that end in the pentagon;
     ``am_std_median_m`` and ``am_gm_median`` (the AM distance's fluctuation and
-    the AM/GM ratio over the last window). Rows keep the runs' order of appearance.
+    the AM/GM ratio over the last window); ``sync_time_median_s``. Rows keep the
+    runs' order of appearance.
     """
     keys = ["sweep", "cell", "variant"]
     rows = []
     for key, group in runs.groupby(keys, sort=False):
         final = group["formation_final"].astype(str)
         n = len(group)
-        row: dict[str, object] = dict(zip(keys, key, strict=True)) | {"n": n}
+        row: dict[str, object] = dict(zip(keys, key, strict=True)) | {"where": where(*key[:2]), "n": n}
         for formation in Formation:
             row.update(_share(f"{formation.value}", int((final == formation.value).sum()), n))
         row.update(_share("left_quincunx", int(final.isin([Formation.PENTAGON, Formation.RING]).sum()), n))
@@ -92,31 +100,59 @@ def outcome_map(runs: pd.DataFrame) -> pd.DataFrame:
         row["pentagon_time_median_s"] = float(times.median()) if len(times) else math.nan
         row["am_std_median_m"] = float(group["distance_am_std_m"].median())
         row["am_gm_median"] = float(group["distance_am_gm_ratio"].median())
+        row["sync_time_median_s"] = float(group["sync_time_s"].median())
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def where(sweep: str, cell: str) -> str:
+    """Short name of a cell: the sweep's name after ``paper_outcomes_`` (``iid`` for none), the cell's first key."""
+    return f"{sweep.removeprefix('paper_outcomes').strip('_') or 'iid'}: {cell.split(', ')[0]}"
+
+
+def markdown(table: pd.DataFrame) -> str:
+    """The outcome map as the Markdown table of docs/paper_outcomes.md, one row per cell and variant."""
+    shares = ("pentagon", "quincunx", "ring", "other", "left_quincunx")
+    lines = ["| cell | variant | n | " + " | ".join(s.replace("_", " ") for s in shares)
+             + " | pentagon from (median s) | AM std (median mm) | AM/GM | sync (median s) |",
+             "|---" * (len(shares) + 7) + "|"]
+    for r in table.to_dict("records"):
+        cells = [r["where"], r["variant"], str(r["n"]),
+                 *(f"{r[f'p_{s}']:.2f} [{r[f'lo_{s}']:.2f}, {r[f'hi_{s}']:.2f}]" for s in shares),
+                 _fixed(r["pentagon_time_median_s"], 1), _fixed(1e3 * r["am_std_median_m"], 1),
+                 _fixed(r["am_gm_median"], 4), _fixed(r["sync_time_median_s"], 1)]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _fixed(value: float, digits: int) -> str:
+    return "-" if math.isnan(value) else f"{value:.{digits}f}"
 
 
 def paper_likelihood(table: pd.DataFrame, lenient: bool = False) -> pd.DataFrame:
     """Per (sweep, cell): the probability of the paper's five single-flight observations.
 
-    The product over the five variants of the probability of what the paper
-    saw (:data:`PAPER`), and the smallest of the five. ``lenient`` counts a
-    ring as the pentagon (a visual judgement of a flight would). Cells that
+    ``p_all_five`` is the product over the five variants of the share of what
+    the paper saw (:data:`PAPER`), ``p_upper`` the product of their 95 % upper
+    bounds, ``weakest`` the variant of the smallest share. ``lenient`` counts
+    a ring as the pentagon (a visual judgement of a flight would). Cells that
     lack a variant are left out.
     """
     out = []
     for (sweep, cell), group in table.groupby(["sweep", "cell"], sort=False):
-        probs = {}
+        probs, uppers = {}, []
         for variant, seen in PAPER.items():
             row = group[group["variant"] == variant]
             if row.empty:
                 break
-            column = "p_left_quincunx" if lenient and seen == Formation.PENTAGON else f"p_{seen.value}"
-            probs[variant] = float(row[column].iloc[0])
+            name = "left_quincunx" if lenient and seen == Formation.PENTAGON else seen.value
+            probs[variant] = float(row[f"p_{name}"].iloc[0])
+            uppers.append(float(row[f"hi_{name}"].iloc[0]))
         else:
             out.append({"sweep": sweep, "cell": cell, "p_all_five": float(np.prod(list(probs.values()))),
-                        "weakest": min(probs, key=probs.__getitem__), "p_weakest": min(probs.values())})
-    return pd.DataFrame(out, columns=["sweep", "cell", "p_all_five", "weakest", "p_weakest"])
+                        "p_upper": float(np.prod(uppers)), "weakest": min(probs, key=probs.__getitem__),
+                        "p_weakest": min(probs.values())})
+    return pd.DataFrame(out, columns=["sweep", "cell", "p_all_five", "p_upper", "weakest", "p_weakest"])
 
 
 def _share(name: str, k: int, n: int) -> dict[str, float]:
@@ -127,3 +163,15 @@ def _share(name: str, k: int, n: int) -> dict[str, float]:
 def _varied_keys(table: pd.DataFrame) -> Sequence[str]:
     """The table's config-key columns (dotted names) that take more than one value."""
     return [c for c in table.columns if "." in c and not c.startswith("summary.") and table[c].nunique() > 1]
+
+
+def markdown_likelihood(table: pd.DataFrame) -> str:
+    """Per cell, the probability of the paper's five flights, strict and lenient, as a Markdown table."""
+    strict, lenient = paper_likelihood(table), paper_likelihood(table, lenient=True)
+    lines = ["| cell | P(paper's five) | its 95 % bound | weakest (its P) | P lenient | its 95 % bound | "
+             "weakest lenient (its P) |", "|---|---|---|---|---|---|---|"]
+    for s, le in zip(strict.to_dict("records"), lenient.to_dict("records"), strict=True):
+        lines.append(f"| {where(s['sweep'], s['cell'])} | {s['p_all_five']:.4f} | {s['p_upper']:.4f} | "
+                     f"{s['weakest']} ({s['p_weakest']:.2f}) | {le['p_all_five']:.4f} | {le['p_upper']:.4f} | "
+                     f"{le['weakest']} ({le['p_weakest']:.2f}) |")
+    return "\n".join(lines)

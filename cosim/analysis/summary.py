@@ -20,8 +20,10 @@ from cosim.analysis.metrics import (
     slot_uniformity,
 )
 from cosim.analysis.windows import FIDELITY_COUNTS, OUTCOME_COUNTS
+from cosim.config.models import SimConfig
+from cosim.core.scenario import formation_positions
 from cosim.core.state import Status
-from cosim.io.results import open_dataset, open_radio, read_attrs
+from cosim.io.results import open_dataset, open_radio, read_attrs, read_provenance
 
 SYNC_THRESHOLD = 0.99
 SLOT_THRESHOLD = 0.5
@@ -58,6 +60,31 @@ def summarize(path: str | Path, radio: xr.Dataset | None = None) -> dict[str, An
     out.update(_radio_summary(radio, tx_settle_s))
     out.update(_connectivity_summary(radio))
     return out
+
+
+def formation_as_estimate_bias(path: str | Path) -> dict[str, Any]:
+    """The formation metrics of a placement-error run read as a swarm with constant estimate biases.
+
+    A drone whose position estimate is off by a constant ``b`` flies, in its
+    estimates, exactly the run of a drone that estimates exactly and starts
+    ``b`` off its spot: it acts on estimates only, and a command moves
+    estimate and truth alike. Its truth is that run minus ``b``. So a run whose
+    drones were placed ``d`` off their spots (``formation.placement_error_m``)
+    is, minus ``d``, the true run of a swarm placed exactly whose estimates are
+    off by ``d``. Returns ``formation_final``, ``pentagon_time_s``,
+    ``distance_am_std_m`` and ``distance_am_gm_ratio`` of those positions, as
+    :func:`summarize` does for the run itself.
+    """
+    attrs, ds = read_attrs(path), open_dataset(path)
+    cfg = SimConfig.model_validate_json(read_provenance(path)["config_resolved_json"])
+    spots = formation_positions(cfg.formation.model_copy(update={"placement_error_m": 0.0}), np.random.default_rng(0))
+    n = len(spots)
+    offset = np.zeros(ds["position"].shape[1:])
+    offset[:n, :2] = ds["position"].values[0, :n, :2] - spots[:, :2]
+    shifted = ds.assign(position=ds["position"] - offset)
+    out = _formation_class_summary(ds["time"].values, shifted, ds["status"].values == Status.FLYING,
+                                   float(attrs.get("landing_start_s", math.inf)))
+    return {k: out[k] for k in ("formation_final", "pentagon_time_s", "distance_am_std_m", "distance_am_gm_ratio")}
 
 
 def _connectivity_summary(radio: xr.Dataset) -> dict[str, Any]:
