@@ -106,6 +106,10 @@ def test_paper_likelihood_multiplies_the_five_observations() -> None:
     np.testing.assert_allclose(strict["p_upper"], wilson_interval(3, 4)[1] * wilson_interval(1, 4)[1] ** 4)
     np.testing.assert_allclose(paper_likelihood(table, lenient=True)["p_all_five"], 0.75**5)
     assert strict["weakest"].iloc[0] == "EMA 0.8"
+    two = table[table["variant"].isin(["none", "MA 20"])]  # cells of two variants: an upper bound
+    np.testing.assert_allclose(paper_likelihood(two)["p_all_five"], 0.75 * 0.25)
+    assert (paper_likelihood(two)["n_variants"] == 2).all()
+    assert "| made_up: base (2 of 5) | <= 0.1875 |" in markdown_likelihood(two)
 
 
 def test_a_placement_run_read_as_estimate_bias_is_back_on_its_spots(run: RunFn) -> None:

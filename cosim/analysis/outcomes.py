@@ -135,24 +135,22 @@ def paper_likelihood(table: pd.DataFrame, lenient: bool = False) -> pd.DataFrame
     ``p_all_five`` is the product over the five variants of the share of what
     the paper saw (:data:`PAPER`), ``p_upper`` the product of their 95 % upper
     bounds, ``weakest`` the variant of the smallest share. ``lenient`` counts
-    a ring as the pentagon (a visual judgement of a flight would). Cells that
-    lack a variant are left out.
+    a ring as the pentagon (a visual judgement of a flight would). A cell that
+    lacks variants multiplies those it has (``n_variants``): an upper bound.
     """
     out = []
     for (sweep, cell), group in table.groupby(["sweep", "cell"], sort=False):
         probs, uppers = {}, []
         for variant, seen in PAPER.items():
             row = group[group["variant"] == variant]
-            if row.empty:
-                break
-            name = "left_quincunx" if lenient and seen == Formation.PENTAGON else seen.value
-            probs[variant] = float(row[f"p_{name}"].iloc[0])
-            uppers.append(float(row[f"hi_{name}"].iloc[0]))
-        else:
-            out.append({"sweep": sweep, "cell": cell, "p_all_five": float(np.prod(list(probs.values()))),
-                        "p_upper": float(np.prod(uppers)), "weakest": min(probs, key=probs.__getitem__),
-                        "p_weakest": min(probs.values())})
-    return pd.DataFrame(out, columns=["sweep", "cell", "p_all_five", "p_upper", "weakest", "p_weakest"])
+            if not row.empty:
+                name = "left_quincunx" if lenient and seen == Formation.PENTAGON else seen.value
+                probs[variant] = float(row[f"p_{name}"].iloc[0])
+                uppers.append(float(row[f"hi_{name}"].iloc[0]))
+        out.append({"sweep": sweep, "cell": cell, "n_variants": len(probs),
+                    "p_all_five": float(np.prod(list(probs.values()))), "p_upper": float(np.prod(uppers)),
+                    "weakest": min(probs, key=probs.__getitem__), "p_weakest": min(probs.values())})
+    return pd.DataFrame(out, columns=["sweep", "cell", "n_variants", "p_all_five", "p_upper", "weakest", "p_weakest"])
 
 
 def _share(name: str, k: int, n: int) -> dict[str, float]:
@@ -166,12 +164,17 @@ def _varied_keys(table: pd.DataFrame) -> Sequence[str]:
 
 
 def markdown_likelihood(table: pd.DataFrame) -> str:
-    """Per cell, the probability of the paper's five flights, strict and lenient, as a Markdown table."""
+    """Per cell, the probability of the paper's five flights, strict and lenient, as a Markdown table.
+
+    A cell that lacks variants shows its upper bound as ``<= P (k of 5)``.
+    """
     strict, lenient = paper_likelihood(table), paper_likelihood(table, lenient=True)
     lines = ["| cell | P(paper's five) | its 95 % bound | weakest (its P) | P lenient | its 95 % bound | "
              "weakest lenient (its P) |", "|---|---|---|---|---|---|---|"]
     for s, le in zip(strict.to_dict("records"), lenient.to_dict("records"), strict=True):
-        lines.append(f"| {where(s['sweep'], s['cell'])} | {s['p_all_five']:.4f} | {s['p_upper']:.4f} | "
-                     f"{s['weakest']} ({s['p_weakest']:.2f}) | {le['p_all_five']:.4f} | {le['p_upper']:.4f} | "
+        part = "" if s["n_variants"] == len(PAPER) else f" ({s['n_variants']} of {len(PAPER)})"
+        bound = "" if not part else "<= "
+        lines.append(f"| {where(s['sweep'], s['cell'])}{part} | {bound}{s['p_all_five']:.4f} | {s['p_upper']:.4f} | "
+                     f"{s['weakest']} ({s['p_weakest']:.2f}) | {bound}{le['p_all_five']:.4f} | {le['p_upper']:.4f} | "
                      f"{le['weakest']} ({le['p_weakest']:.2f}) |")
     return "\n".join(lines)
