@@ -1,4 +1,4 @@
-"""The package's shape: no import cycles, small modules, ruff and mypy clean."""
+"""The package's shape: no import cycles, small modules, ruff clean (package and tests) and mypy clean."""
 
 from __future__ import annotations
 
@@ -76,7 +76,7 @@ def _tool(name: str) -> str:
 
 
 def test_ruff_is_clean() -> None:
-    done = subprocess.run([_tool("ruff"), "check", "--no-cache", "cosim"], cwd=ROOT, capture_output=True,
+    done = subprocess.run([_tool("ruff"), "check", "--no-cache", "cosim", "tests"], cwd=ROOT, capture_output=True,
                           text=True, check=False, timeout=300)
     assert done.returncode == 0, done.stdout + done.stderr
 

@@ -33,7 +33,8 @@ def test_every_shipped_config_validates(path: Path) -> None:
 def test_unknown_key_gets_a_did_you_mean_hint(tmp_path: Path) -> None:
     """A typo names the file, the dotted key and the closest valid key."""
     (line,) = _errors(tmp_path, "[radio]\nloss_probabilty = 0.1\n")
-    assert line == f"{tmp_path / 'c.toml'}: radio.loss_probabilty: unknown key (did you mean 'loss_probability'?) (got 0.1)"
+    assert line == (f"{tmp_path / 'c.toml'}: radio.loss_probabilty: unknown key "
+                    "(did you mean 'loss_probability'?) (got 0.1)")
 
 
 def test_types_are_not_coerced(tmp_path: Path) -> None:

@@ -156,7 +156,7 @@ def _poison(quantity: str, agent: int, value: float) -> Any:
 def test_non_finite_state_stops_the_run_naming_drone_quantity_and_time(
         tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch,
         quantity: str, agent: int, value: float) -> None:
-    """Exit 1 and one line ``simulation stopped: t = 2 s: QUANTITY of agent cfN is not finite``; the file stays finite."""
+    """Exit 1 and one line ``simulation stopped: t = 2 s: QUANTITY of agent cfN is not finite``; the file is finite."""
     monkeypatch.setattr(cosim.core.world.World, "run", _poison(quantity, agent, value))
     code = main(["run", str(N5), "--out", str(tmp_path), "--quiet", "--duration", "5"])
     err = capsys.readouterr().err

@@ -46,7 +46,7 @@ def test_rss_after_the_warm_up_stays_within_the_recorder_buffers() -> None:
 
 
 def test_buffer_bytes_count_every_block() -> None:
-    """The bound's basis: samples, frames and totals blocks of a recorder, counted from its arrays, and the link tail."""
+    """The bound's basis: samples, frames and totals blocks of a recorder, counted from its arrays; the link tail."""
     from cosim.core.world import DRONE_VARIABLES
     from cosim.io.links import CHUNK_ROWS
     from cosim.io.recorder import Recorder

@@ -344,7 +344,8 @@ def test_provenance_collect(tmp_path: Path) -> None:
     assert items["created_utc"].endswith("Z")
 
 
-def _link_run(path: Path, n_frames: int, *, rows: int, links: object = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _link_run(path: Path, n_frames: int, *, rows: int,
+              links: object = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Frames 4 ms apart (250 per 1 s window) with random codes; returns (tx_start, sender, codes)."""
     from cosim.io.layout import LinkSpec
 
