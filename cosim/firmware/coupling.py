@@ -36,7 +36,7 @@ def sine_response(theta_i: FloatArray, theta_j: FloatArray, coupling_k: FloatArr
     coupling_k : ndarray, shape (m,), the coupling K each receiver applies (0 while it does not couple), rad.
     """
     out = np.empty(theta_i.size)
-    for r in range(theta_i.size):  # an element loop: whole-array arithmetic compiles ~10x longer
+    for r in range(theta_i.size):  # element loops: see docs/architecture.md, "Writing a kernel"
         out[r] = theta_i[r] + coupling_k[r] * np.sin(theta_j[r] - theta_i[r])
     return out
 
