@@ -165,6 +165,7 @@ def assert_readers_say_incomplete(path: Path, tmp_path: Path, status: str,
 @pytest.mark.timeout(4 * TIMEOUT_S)
 @pytest.mark.parametrize(("signum", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143), (signal.SIGKILL, -9)],
                          ids=["SIGINT", "SIGTERM", "SIGKILL"])
+@pytest.mark.slow
 def test_killed_run_leaves_a_part_equal_to_the_reference_up_to_its_last_flush(
         existing: tuple[Path, str], reference: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
         signum: signal.Signals, code: int) -> None:
@@ -209,6 +210,7 @@ def test_killed_run_leaves_a_part_equal_to_the_reference_up_to_its_last_flush(
         assert_readers_say_incomplete(part, tmp_path, "interrupted", capsys)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
 @pytest.mark.timeout(2 * TIMEOUT_S)
 @pytest.mark.parametrize("seed", [1, 2])

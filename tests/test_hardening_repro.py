@@ -18,6 +18,7 @@ from typing import Any
 
 import h5py
 import numpy as np
+import pytest
 
 from cosim.sweep import load_sweep
 from tests.conftest import CONFIGS
@@ -55,6 +56,7 @@ def everything(path: Path) -> tuple[dict[str, Any], dict[str, bytes], dict[str, 
     return attrs, data, provenance
 
 
+@pytest.mark.slow
 def test_a_sweep_run_equals_the_same_run_alone_bit_for_bit(tmp_path: Path) -> None:
     """Run 3 of the smoke sweep (periodic_random, replicate 1) against ``cosim run`` with its overrides."""
     sweep_out, alone_out = tmp_path / "sweep", tmp_path / "alone"

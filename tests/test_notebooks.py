@@ -67,6 +67,7 @@ def test_notebook_is_stored_thin_and_without_outputs(path: Path) -> None:
         assert not magic, f"no IPython magics or shell escapes: {magic}"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", RUN_NOTEBOOKS, ids=lambda p: p.stem)
 def test_notebook_runs_in_a_fresh_kernel_and_writes_its_figures(path: Path, tmp_path: Path, results_dir: Path,
                                                                  kernel: str) -> None:

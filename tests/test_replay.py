@@ -343,6 +343,7 @@ def test_missing_cflib_names_the_extra(results: dict[str, Path], monkeypatch: py
 
 
 
+@pytest.mark.slow
 def test_stream_flight_of_five_drones_matches_the_schedule(results: dict[str, Path], tmp_path: Path) -> None:
     pytest.importorskip("cflib")
     plan = read_plan(results["n5_short"])
@@ -389,6 +390,7 @@ def test_stream_flight_of_five_drones_matches_the_schedule(results: dict[str, Pa
     print(f"\nstream: max setpoint interval {1000 * worst_gap:.1f} ms over 5 fakes; flight {elapsed:.1f} s")
 
 
+@pytest.mark.slow
 def test_trajectory_flight_uploads_the_pieces_and_starts_together(results: dict[str, Path], quick: list[str]) -> None:
     pytest.importorskip("cflib")
     plan = read_plan(results["c3"])
@@ -428,6 +430,7 @@ def test_trajectory_flight_uploads_the_pieces_and_starts_together(results: dict[
     assert_landed_before_close(fakes)
 
 
+@pytest.mark.slow
 def test_ctrl_c_mid_flight_lands_every_drone(results: dict[str, Path]) -> None:
     pytest.importorskip("cflib")
     plan = read_plan(results["c3"])
@@ -454,6 +457,7 @@ def test_ctrl_c_mid_flight_lands_every_drone(results: dict[str, Path]) -> None:
     print(f"\nCtrl-C: every land command {1000 * max(landed):.0f} ms after SIGINT, links closed after {closed:.2f} s")
 
 
+@pytest.mark.slow
 def test_a_drone_that_stops_answering_lands_them_all(results: dict[str, Path], tmp_path: Path,
                                                      capsys: pytest.CaptureFixture[str]) -> None:
     pytest.importorskip("cflib")
@@ -487,6 +491,7 @@ def test_a_drone_that_stops_answering_lands_them_all(results: dict[str, Path], t
     assert "ABORTED flight: flight aborted: cf2" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_a_drone_that_never_answers_times_out_with_nothing_flying(results: dict[str, Path],
                                                                   capsys: pytest.CaptureFixture[str]) -> None:
     pytest.importorskip("cflib")

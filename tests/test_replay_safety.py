@@ -277,6 +277,7 @@ def test_a_killed_host_leaves_every_drone_landing_on_its_own(results: dict[str, 
     ({"battery_v": 3.9, "battery_sag_v": 0.7}, "envelope breach in flight: cf2: battery voltage 3.200 V is below "
                                                "the limit 3.300 V"),
 ], ids=["drift out of the geofence", "battery low under load"])
+@pytest.mark.slow
 def test_a_breach_in_flight_lands_every_drone(results: dict[str, Path], quick: list[str], knob: dict[str, Any],
                                               message: str, capsys: pytest.CaptureFixture[str]) -> None:
     pytest.importorskip("cflib")
@@ -329,6 +330,7 @@ def test_cflib_link_errors_are_one_line(results: dict[str, Path], capsys: pytest
     assert "cf3 (udp://127.0.0.1:1)" in line
 
 
+@pytest.mark.slow
 def test_ctrl_c_during_start_up_is_one_line_and_130(results: dict[str, Path]) -> None:
     pytest.importorskip("cflib")
     plan = read_plan(results["c3"])

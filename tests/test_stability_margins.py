@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import math
 
+import pytest
+
 from benchmarks.stability_margins import GYRO_RANGE_DEG_S, run
 from cosim.config.flight import QuadrotorConfig
 
@@ -18,6 +20,7 @@ SHORT = ["duration_s=8", "takeoff.landing_s=0"]
 EKF_GATE_M = 0.05  # outlierFilterLighthouse.c: |r angle error| < 5 cm
 
 
+@pytest.mark.slow
 def test_the_rate_loop_saturates_only_without_smoothing_and_no_drone_nears_a_crash() -> None:
     none, ma = run("flight_no_smoothing", 1, SHORT, 5.0), run("flight_ma_20", 1, SHORT, 5.0)
     assert none["torque_limited_ticks"] > 0.05 and ma["torque_limited_ticks"] == 0.0

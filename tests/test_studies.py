@@ -171,11 +171,14 @@ def test_notebook_is_stored_thin_and_without_outputs() -> None:
 
 @pytest.fixture(scope="module")
 def tiny_results(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Tables of the tiny studies, made on one 2-worker LocalCluster."""
+    """Tables of the tiny studies, made by one in-process worker (test_sweep tests the distribution).
+
+    In-process, the runs reuse this process's loaded kernels instead of loading them in new workers.
+    """
     from distributed import LocalCluster
 
     root = tmp_path_factory.mktemp("studies")
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
         for name in TINY:
             result = run_sweep(load_sweep(tiny_sweep(name, root)), root / "results" / name,
                                scheduler=cluster.scheduler_address, progress=False)
@@ -183,6 +186,7 @@ def tiny_results(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return root / "results"
 
 
+@pytest.mark.slow
 def test_make_figures_finds_the_tiny_sweeps_and_draws_them(tiny_results: Path, tmp_path: Path,
                                                             capsys: pytest.CaptureFixture[str]) -> None:
     """``analysis/make_figures.py --sweeps DIR``: the notebook reads every table there, in a fresh kernel."""

@@ -274,6 +274,7 @@ def test_rerun_skips_every_complete_run(smoke_out: Path,
     assert read_table(out / "summary.h5")["status"].values.tolist() == ["complete"] * 4
 
 
+@pytest.mark.slow
 def test_a_new_tail_adds_the_tail_metrics_without_running_again(
         cluster: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """tail_s adds the channel of each run's last seconds; changing it resummarises, never reruns."""
@@ -329,6 +330,7 @@ def test_a_run_that_raises_is_recorded_and_the_sweep_goes_on(
     assert f"error: run 2 ({sweep.runs[2].name}): OutputError" in err
 
 
+@pytest.mark.slow
 def test_killing_a_worker_mid_sweep_still_yields_every_result(cluster: Any, tmp_path: Path) -> None:
     """SIGKILL one worker process once results start to appear; its run is rescheduled and completes."""
     from distributed import Client
@@ -377,6 +379,7 @@ def external_scheduler(tmp_path: Path) -> Iterator[Path]:
             _stop(proc)
 
 
+@pytest.mark.slow
 def test_the_same_sweep_runs_on_a_separately_started_scheduler_and_worker(
         external_scheduler: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """--scheduler tcp://... (and a scheduler file) send the unchanged sweep to an existing cluster."""
