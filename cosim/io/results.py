@@ -100,24 +100,28 @@ def check_result(path: str | Path, require: Mapping[str, Sequence[str]] | None =
     _verify(path)
 
 
-_VERIFIED: set[tuple[str, int, int, int]] = set()
-"""Files verified in this process, by (path, inode, size, mtime): every reader checks, each file is read once."""
+_VERIFIED: dict[tuple[str, int, int, int], dict[str, tuple[str, ...]]] = {}
+"""Files verified in this process, by (path, inode, size, mtime), with every dataset's dimension names:
+every reader checks, each file is checked once."""
 
 
-def _verify(path: Path) -> None:
-    """Every dataset read (checksums) and checked against the schema (:mod:`cosim.io.schema`)."""
+def _verify(path: Path) -> dict[str, tuple[str, ...]]:
+    """Every dataset read (checksums) and checked against the schema (:mod:`cosim.io.schema`); their dims."""
     stat = path.stat()
     key = (str(path.resolve()), stat.st_ino, stat.st_size, stat.st_mtime_ns)
-    if key in _VERIFIED:
-        return
+    known = _VERIFIED.get(key)
+    if known is not None:
+        return known
+    dims: dict[str, tuple[str, ...]] = {}
     try:
         with h5py.File(path, "r") as f:
-            problem = first_problem(f)
+            problem = first_problem(f, dims)
     except READ_ERRORS as exc:
         raise ResultError(f"{path}: damaged HDF5 file: {one_line(exc, 300)}") from None
     if problem is not None:
         raise ResultError(f"{path}: {problem}")
-    _VERIFIED.add(key)
+    _VERIFIED[key] = dims
+    return dims
 
 
 def _skew(version: Any) -> str:
@@ -173,17 +177,42 @@ def open_dataset(path: str | Path, group: str | None = None) -> xr.Dataset:
         its data cannot be read back (a damaged file).
     """
     check_result(path)
+    dims = _verify(Path(path))  # known by now: the check verified the file
     try:
-        if group is not None:
-            with h5py.File(path, "r") as f:
-                if not isinstance(f.get(group), h5py.Group):
-                    raise ResultError(f"{path}: no group {group!r} in the file")
-        # time is float seconds; never let xarray turn it into timedelta64
-        with xr.open_dataset(path, engine="h5netcdf", group=group, decode_timedelta=False) as ds:
-            return ds.load()
+        with h5py.File(path, "r") as f:
+            node = f if group is None else f.get(group)
+            if not isinstance(node, h5py.Group):
+                raise ResultError(f"{path}: no group {group!r} in the file")
+            return _load_group(node, "" if group is None else f"{group}/", dims)
     except READ_ERRORS as exc:
         where = group or "the root group"
         raise ResultError(f"{path}: damaged file, cannot read {where}: {one_line(exc, 300)}") from None
+
+
+def _load_group(group: h5py.Group, prefix: str, dims: Mapping[str, tuple[str, ...]]) -> xr.Dataset:
+    """The group's datasets in memory as ``xr.open_dataset(engine="h5netcdf", decode_timedelta=False)`` gives them.
+
+    Read with h5py, with the dimension names the file's check found (``dims`` by
+    dataset path; ``prefix`` is the group's): h5netcdf spends ~0.1 s per file on
+    per-variable metadata, more than a short run costs. A dataset named as its own
+    dimension is that dimension's scale, i.e. a coordinate.
+    """
+    coords: dict[str, xr.Variable] = {}
+    data: dict[str, xr.Variable] = {}
+    for name, dset in group.items():
+        if not isinstance(dset, h5py.Dataset):
+            continue
+        axes = dims[prefix + name]
+        string = h5py.check_string_dtype(dset.dtype) is not None
+        values = np.asarray(dset.asstr()[()], dtype=str) if string else dset[()]
+        attrs = _plain_attrs(dset.attrs, decode_only=True, skip=_NETCDF_BOOKKEEPING)
+        (coords if axes == (name,) else data)[name] = xr.Variable(axes, values, attrs)
+    return xr.Dataset(data, coords, attrs=_plain_attrs(group.attrs, decode_only=True))
+
+
+_NETCDF_BOOKKEEPING = frozenset({"CLASS", "NAME", "DIMENSION_LIST", "REFERENCE_LIST", "_Netcdf4Dimid",
+                                 "_Netcdf4Coordinates", "_nc3_strict"})
+"""Attributes of the dimension-scale machinery, which xarray does not show either."""
 
 
 def open_radio(path: str | Path) -> xr.Dataset:
@@ -223,12 +252,17 @@ def read_provenance(path: str | Path, *, check: bool = True) -> dict[str, str]:
         raise ResultError(f"{path}: damaged file, cannot read the provenance: {one_line(exc, 300)}") from None
 
 
-def _plain_attrs(attrs: h5py.AttributeManager) -> dict[str, Any]:
+def _plain_attrs(attrs: h5py.AttributeManager, *, decode_only: bool = False,
+                 skip: frozenset[str] = frozenset()) -> dict[str, Any]:
+    """Attributes but ``skip`` (never read), text decoded; NumPy values as Python ones unless ``decode_only``."""
     out: dict[str, Any] = {}
-    for key, value in attrs.items():
+    for key in attrs:
+        if key in skip:
+            continue
+        value = attrs[key]
         if isinstance(value, bytes):
             value = value.decode("utf-8", "replace")
-        elif isinstance(value, np.generic | np.ndarray):
+        elif not decode_only and isinstance(value, np.generic | np.ndarray):
             value = value.tolist()
         out[key] = value
     return out

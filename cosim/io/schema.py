@@ -38,14 +38,18 @@ SCHEMA: dict[str, tuple[tuple[str, ...], str]] = {
 DAMAGED = "damaged: "  # marks a dataset problem that is damage, not a layout mismatch
 
 
-def first_problem(f: h5py.File) -> str | None:
-    """The first thing wrong with ``f``: "damaged file: ..." or "not a usable result: dataset NAME: ...", or None."""
+def first_problem(f: h5py.File, dims: dict[str, tuple[str, ...]] | None = None) -> str | None:
+    """The first thing wrong with ``f``: "damaged file: ..." or "not a usable result: dataset NAME: ...", or None.
+
+    ``dims``, if given, receives the dimension names of every dataset checked (by path).
+    """
     found: list[str] = []
+    seen = {} if dims is None else dims
 
     def visit(name: str, obj: Any) -> bool | None:
         if isinstance(obj, h5py.Dataset):
             try:
-                problem = _dataset_problem(name, obj)
+                problem = _dataset_problem(name, obj, seen)
             except READ_ERRORS as exc:  # e.g. its dimension scales were replaced or are damaged
                 problem = f"{DAMAGED}its metadata cannot be read ({' '.join(str(exc).split())[:200]})"
             if problem is not None:
@@ -62,7 +66,7 @@ def first_problem(f: h5py.File) -> str | None:
     return found[0] if found else None
 
 
-def _dataset_problem(name: str, dset: h5py.Dataset) -> str | None:
+def _dataset_problem(name: str, dset: h5py.Dataset, seen: dict[str, tuple[str, ...]]) -> str | None:
     try:
         data = dset[()]
     except READ_ERRORS as exc:
@@ -73,10 +77,14 @@ def _dataset_problem(name: str, dset: h5py.Dataset) -> str | None:
         if stored is not None and int(stored) != text_checksum(data):
             return f"{DAMAGED}its text fails its CRC-32"
     if name.startswith("provenance/"):
-        return None if kind == "s" and dset.shape == () else f"expected a scalar string, got {_described(dset)}"
-    dims = _dims(dset)
+        if kind != "s" or dset.shape != ():
+            return f"expected a scalar string, got {_described(dset)}"
+        seen[name] = ()
+        return None
+    dims = dims_of(dset)
     if isinstance(dims, str):
         return dims
+    seen[name] = dims
     expected = SCHEMA.get(name)
     if expected is not None and (dims, kind) != expected:
         want = f"{'x'.join(expected[0])} of kind {expected[1]!r}"
@@ -86,7 +94,7 @@ def _dataset_problem(name: str, dset: h5py.Dataset) -> str | None:
     return None
 
 
-def _dims(dset: h5py.Dataset) -> tuple[str, ...] | str:
+def dims_of(dset: h5py.Dataset) -> tuple[str, ...] | str:
     """The dimension name of every axis (a scale is its own), or what is wrong with them."""
     if dset.is_scale:
         if dset.ndim != 1:
