@@ -1,10 +1,12 @@
-"""The three built-in rules written as user rules, the way a user would write them.
+"""The built-in rules written as user rules, the way a user would write them.
 
 ``firmware.phase_response = "builtin_copy:sine"``, ``swarming.law =
-"builtin_copy:swarmalator"``, ``firmware.desync_rule = "builtin_copy:midpoint"``:
-the result file is that of ``sine``, ``swarmalator`` and ``midpoint`` bit for
-bit (``tests/test_user_rules.py``), at the built-ins' speed (``benchmarks/cases.py``
-``world`` with these three ``--set`` options, against the same case without them).
+"builtin_copy:swarmalator"``, ``firmware.desync_rule = "builtin_copy:midpoint"``,
+``firmware.tx_schedule = "builtin_copy:periodic"``: the result file is that of
+``sine``, ``swarmalator``, ``midpoint`` and ``periodic_random`` bit for bit
+(``tests/test_user_rules.py``; the schedule with ``firmware.tx_period_spread = 0``,
+as a user's schedule gets no spread), at the built-ins' speed (``benchmarks/cases.py``
+``world`` with these ``--set`` options, against the same case without them).
 Whole-array NumPy is fine in a rule: cosim compiles it.
 """
 
@@ -34,3 +36,8 @@ def swarmalator(dx_m, dtheta, side, c):
 def midpoint(t_fire, t_prev, t_next, period_s, alpha):
     """DESYNC: advance by ``alpha`` of the way to the neighbours' midpoint, in periods."""
     return alpha * (t_fire - 0.5 * (t_prev + t_next)) / period_s
+
+
+def periodic(psi, theta, omega, tx_period_s):
+    """``periodic_random``: send when the hidden phase reaches 2 pi (written as the built-in rounds it)."""
+    return (2.0 * np.pi - psi) / (2.0 * np.pi / tx_period_s)

@@ -26,9 +26,10 @@ from tests.conftest import CONFIGS
 
 pytestmark = pytest.mark.skipif(not jit.AVAILABLE, reason="numba is not installed")
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
-RULE_ATTRS = ("phase_response", "swarming_law", "desync_rule")  # the root attributes that name the rules
+RULE_ATTRS = ("phase_response", "swarming_law", "desync_rule", "tx_schedule")  # the root attributes naming the rules
 COPIES = {"firmware.phase_response": "builtin_copy:sine", "swarming.law": "builtin_copy:swarmalator",
-          "firmware.desync_rule": "builtin_copy:midpoint"}
+          "firmware.desync_rule": "builtin_copy:midpoint", "firmware.tx_schedule": "builtin_copy:periodic"}
+
 BAD = '''import inspect
 
 import numpy as np
@@ -44,6 +45,14 @@ def not_jittable(theta_i, theta_j, k):
 
 def not_finite(theta_i, theta_j, k):
     return theta_i / 0.0
+
+
+def early(psi, theta, omega, tx_period_s):
+    return psi - 10.0
+
+
+def at_once(psi, theta, omega, tx_period_s):
+    return 0.0 * psi
 '''
 
 
@@ -53,7 +62,7 @@ def user_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     rules_dir = tmp_path / "user_rules"
     rules_dir.mkdir()
     (rules_dir / "my_bad.py").write_text(BAD)
-    for example in ("ms_jump.py", "early_desync.py", "builtin_copy.py"):
+    for example in ("ms_jump.py", "early_desync.py", "builtin_copy.py", "phase_locked.py"):
         shutil.copy(EXAMPLES / example, rules_dir / example)
     monkeypatch.syspath_prepend(str(rules_dir))
     monkeypatch.setenv("PYTHONPATH", str(rules_dir))
@@ -82,12 +91,16 @@ def _sets(rules_: dict[str, str]) -> list[str]:
 
 
 def test_user_rules_written_as_the_builtins_give_the_same_file(user_dir: Path, tmp_path: Path) -> None:
-    """The three built-ins copied into a user module: every dataset and attribute equal bit for bit, via cosim run."""
+    """The built-ins copied into a user module: every dataset and attribute equal bit for bit, via cosim run.
+
+    A user's schedule replaces dual_phase, so the desync copy is bound but not called here (it is in
+    :func:`test_the_rule_copies_compute_the_builtins_bit_for_bit`).
+    """
     outs = {}
-    for label, sets in (("builtin", []), ("copies", _sets(COPIES))):
+    for label, sets in (("builtin", ["--set", "firmware.tx_schedule=periodic_random"]), ("copies", _sets(COPIES))):
         out = tmp_path / label
         code = main(["run", str(CONFIGS / "n5_quincunx.toml"), "--out", str(out), "--duration", "6", "--quiet",
-                     "--set", "radio.loss_probability=0.1", *sets])
+                     "--set", "radio.loss_probability=0.1", "--set", "firmware.tx_period_spread=0.0", *sets])
         assert code == 0
         outs[label] = out / "n5_quincunx.h5"
     builtin, user = _datasets(outs["builtin"]), _datasets(outs["copies"])
@@ -96,6 +109,7 @@ def test_user_rules_written_as_the_builtins_give_the_same_file(user_dir: Path, t
         assert user[key] == value, key
     with h5py.File(outs["copies"]) as f:
         assert f.attrs["phase_response"] == COPIES["firmware.phase_response"]
+        assert f.attrs["tx_schedule"] == COPIES["firmware.tx_schedule"] and f["radio/frame"].size > 200
         assert f.attrs["swarming_law"] == COPIES["swarming.law"] and f.attrs["radio_loop"] == "swarm (compiled)"
         recorded = json.loads(f["provenance/user_rules_json"].asstr()[()])
     expected = {key: {"name": name, "source_sha256": rules.source_sha256(rules.load(key, name))}
@@ -115,6 +129,22 @@ def test_the_per_event_path_runs_user_rules_as_the_loop_does(user_dir: Path) -> 
     assert worlds[0].n_frames == worlds[1].n_frames > 150
 
 
+def test_the_rule_copies_compute_the_builtins_bit_for_bit(user_dir: Path) -> None:
+    """Each rule of examples/builtin_copy.py gives its built-in's numbers exactly on random arrays (both compiled)."""
+    rng = np.random.default_rng(5)
+    t = np.sort(rng.uniform(0.0, 1.0, (3, 40)), axis=0)
+    theta = rng.uniform(-7.0, 7.0, (2, 40))
+    dx = rng.normal(0.0, 1.0, (40, 2))
+    dx[:3] = 0.0  # coincident pairs
+    law_args = (dx, theta[0], np.where(rng.random(40) < 0.5, 1.0, -1.0), np.array([1.0, 3.0, 0.8, 0.5, 0.05]))
+    cases = [("firmware.phase_response", "sine", (theta[0], theta[1], rng.uniform(0, 0.1, 40))),
+             ("swarming.law", "swarmalator", law_args),
+             ("firmware.desync_rule", "midpoint", (t[1], t[0], t[2], rng.uniform(0.05, 0.2, 40), 0.5))]
+    for key, builtin, args in cases:
+        copy = rules.load(key, COPIES[key])
+        assert rules.load(key, builtin)(*args).tobytes() == copy(*args).tobytes(), key
+
+
 @pytest.mark.parametrize("value, reason", [
     ("no_such_module:f", "cannot import 'no_such_module': ModuleNotFoundError"),
     ("my_bad:missing", "module 'my_bad' has no function 'missing'"),
@@ -129,6 +159,44 @@ def test_a_bad_user_rule_is_an_invalid_config_with_the_reason(user_dir: Path, ca
         load_config(CONFIGS / "smoke.toml", [f"firmware.phase_response={value}"])
     assert main(["validate", str(CONFIGS / "smoke.toml"), "--set", f"firmware.phase_response={value}"]) == 3
     assert reason in capsys.readouterr().err
+
+
+def test_a_bad_schedule_is_an_invalid_config_or_stops_the_run(user_dir: Path,
+                                                              capsys: pytest.CaptureFixture[str]) -> None:
+    """A negative trial delay is exit 3 at validate; a zero delay after a firing stops the run (it would never end)."""
+    assert main(["validate", str(CONFIGS / "smoke.toml"), "--set", "firmware.tx_schedule=my_bad:early"]) == 3
+    assert "firmware.tx_schedule: trial call must return values >= 0, got [-10.0, -8.0]" in capsys.readouterr().err
+    cfg = load_config(CONFIGS / "smoke.toml", ["firmware.tx_schedule=my_bad:at_once", "events=[]"]).config
+    world = World(cfg, 1, compiled=False)
+    with pytest.raises(ValueError, match="firmware.tx_schedule must return a delay >= 0 s, and > 0 s at a firing"):
+        world.run(1.0)
+
+
+def test_a_user_schedule_sends_when_its_contract_says(user_dir: Path) -> None:
+    """examples/phase_locked.py: each pulse leaves when its sender's theta passes pi, once per primary cycle.
+
+    Interpreted (the same kernels, no compile). Every heard pulse moves the receivers' theta; the
+    re-arm after it keeps their next pulse on pi (a pulse that moved theta past pi would send at
+    once, at most coupling_k past it), and the pulses still synchronise the drones.
+    """
+    from cosim.firmware.payload import PHASE_LSB_RAD, decode_pulse
+    from cosim.radio.outcomes import Outcome
+
+    cfg = load_config(CONFIGS / "smoke.toml", ["firmware.tx_schedule=phase_locked:half_cycle", "events=[]",
+                                               "duration_s=4.0", "oscillator.coupling_from=switch_on"]).config
+    world = World(cfg, 2, compiled=False)
+    pulses: list[tuple[float, int, float, int]] = []
+    world.medium.subscribe(lambda frame, outcomes: pulses.append(
+        (frame.t_request, frame.sender, decode_pulse(frame.payload).theta_rad, (outcomes == Outcome.DELIVERED).sum())))
+    world.run(4.0)
+    k = cfg.oscillator.coupling_k
+    past_pi = np.array([(theta - np.pi) % (2 * np.pi) for _, _, theta, _ in pulses])
+    past_pi[past_pi > np.pi] -= 2 * np.pi  # just before pi: within the phase quantum
+    assert len(pulses) == 20 and sum(p[3] for p in pulses) >= 60  # 5 drones x 4 cycles, most of them heard
+    assert past_pi.min() >= -PHASE_LSB_RAD and past_pi.max() <= k + PHASE_LSB_RAD
+    rounds = np.array([t for t, *_ in pulses]).reshape(4, 5)  # one pulse per drone and primary cycle (1 Hz)
+    assert all(sorted(p[1] for p in pulses[5 * r:5 * r + 5]) == list(range(5)) for r in range(4))
+    assert np.ptp(rounds[-1]) < 0.7 * np.ptp(rounds[0])  # the sends draw together: the drones synchronise
 
 
 def test_every_rule_kind_calls_the_users_function(user_dir: Path) -> None:
@@ -187,11 +255,16 @@ def test_a_user_rule_runs_in_a_two_worker_sweep(user_dir: Path, tmp_path: Path,
 
 
 def test_every_kernel_that_calls_a_rule_is_compiled_again_with_the_users() -> None:
-    """bound.kernels_for rebinds the rule globals in RULE_CALLERS only: no other kernel may call a rule."""
-    from cosim.firmware import bound, kernels
+    """bound.RULE_CALLERS holds every kernel that calls a rule or a kernel that does, after its callees."""
+    from cosim.firmware import bound, kernels, loop_kernels
 
-    globals_ = {kind.global_name for kind in rules.KINDS.values()}
-    callers = {name for name, value in vars(kernels).items()
-               if hasattr(getattr(value, "py_func", value), "__code__")
-               and globals_ & set(getattr(value, "py_func", value).__code__.co_names)}
-    assert callers == set(bound.RULE_CALLERS)
+    reached = {kind.global_name for kind in rules.KINDS.values()}
+    order = [name for _, name in bound.RULE_CALLERS]
+    for name in order:
+        names = set((vars(kernels) | vars(loop_kernels))[name].py_func.__code__.co_names)
+        assert names & reached, name  # it calls a rule or an earlier caller
+        reached.add(name)
+    callers = {(module, name) for module in (kernels, loop_kernels) for name, value in vars(module).items()
+               if hasattr(value, "py_func") and value.py_func.__module__ == module.__name__
+               and reached & set(value.py_func.__code__.co_names)}
+    assert callers == set(bound.RULE_CALLERS) and len(order) == len(set(order))

@@ -56,7 +56,7 @@ def validate_command(args: argparse.Namespace, _argv: list[str]) -> ExitCode:
         return ExitCode.CONFIG
     cfg = loaded.config
     print(f"{args.config}: ok ({len(cfg.agent_ids())} agents, {cfg.duration_s} s, "
-          f"{cfg.firmware.tx_schedule.value}, {cfg.radio.medium.value} medium){_late_note(cfg)}")
+          f"{cfg.firmware.tx_schedule}, {cfg.radio.medium.value} medium){_late_note(cfg)}")
     return ExitCode.OK
 
 

@@ -31,7 +31,7 @@ from cosim.config.estimation import LighthouseConfig
 from cosim.config.events import WRITTEN_DURATION, EventConfig, check_inside, check_timeline
 from cosim.config.flight import ControllerConfig, DisturbanceConfig, QuadrotorConfig
 from cosim.config.reference_models import PulseCoupledConfig, SwarmalatorConfig
-from cosim.config.user_rules import DesyncRuleName, LawRule, PhaseResponseRule
+from cosim.config.user_rules import DesyncRuleName, LawRule, PhaseResponseRule, TxScheduleRule
 from cosim.config.variants import (
     ChannelAssignment,
     CouplingStart,
@@ -171,7 +171,7 @@ class SwarmingConfig(Cfg):
 class FirmwareConfig(Cfg):
     """When a drone transmits, and how its hidden (transmit) phase desynchronises."""
 
-    tx_schedule: Lax[TxSchedule] = TxSchedule.DUAL_PHASE
+    tx_schedule: TxScheduleRule = TxSchedule.DUAL_PHASE  # or "package.module:function" (cosim.firmware.rules)
     # a drone cannot hand more than ~1500 frames/s to its radio (syslink, crazyflie.md §1)
     tx_rate_hz: Annotated[float, Field(gt=0, le=1500)] = 10.0
     tx_period_spread: Annotated[float, Field(ge=0, lt=1)] = 0.05

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Annotated, Any, TypeAlias
 
 from pydantic import PlainValidator
 
-from cosim.config.variants import DesyncRule, PhaseResponse, SwarmingLaw
+from cosim.config.variants import DesyncRule, PhaseResponse, SwarmingLaw, TxSchedule
 
 QUALIFIED_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_.]*:[A-Za-z_][A-Za-z0-9_]*")
 
@@ -41,7 +41,9 @@ if TYPE_CHECKING:
     PhaseResponseRule: TypeAlias = PhaseResponse | str
     LawRule: TypeAlias = SwarmingLaw | str
     DesyncRuleName: TypeAlias = DesyncRule | str
+    TxScheduleRule: TypeAlias = TxSchedule | str
 else:
     PhaseResponseRule = _rule_type("firmware.phase_response", PhaseResponse)
     LawRule = _rule_type("swarming.law", SwarmingLaw)
     DesyncRuleName = _rule_type("firmware.desync_rule", DesyncRule)
+    TxScheduleRule = _rule_type("firmware.tx_schedule", TxSchedule)

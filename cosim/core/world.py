@@ -143,7 +143,7 @@ class World:
         """Per-agent constants and the model variants, for the root attributes."""
         cfg = self.cfg
         attrs: dict[str, Any] = {
-            "model": cfg.model.value, "tx_schedule": cfg.firmware.tx_schedule.value,
+            "model": cfg.model.value, "tx_schedule": str(cfg.firmware.tx_schedule),
             "medium": cfg.radio.medium.value, "dynamics": cfg.dynamics.model.value,
             "estimator": cfg.estimator.model.value,
             "tx_period_s": self.initial.tx_period_s, "natural_frequency_hz": self.initial.frequency_hz,

@@ -26,6 +26,8 @@ Transmit schedules
 midpoint family (``midpoint``, DESYNC, :func:`cosim.firmware.coupling.midpoint_shift`,
 or a user's rule, :mod:`cosim.firmware.rules`) with a post-fire delay
 (:func:`cosim.firmware.kernels.fire`).
+``"package.module:function"``: a user's schedule (:mod:`cosim.firmware.rules`) gives
+the delay to the next transmission from the phases; the bookkeeping is ``periodic_random``'s.
 """
 
 from __future__ import annotations
@@ -48,7 +50,7 @@ from cosim.firmware.command import FlightCommand
 from cosim.firmware.coupling import TWO_PI, wrap_phase
 from cosim.firmware.payload import PULSE_BYTES, decode_pulse, encode_pulse
 from cosim.firmware.slotted import NO_SENDER, SlottedDesync, empty_slots
-from cosim.firmware.state import HIDDEN_DESYNC, new_drones, params
+from cosim.firmware.state import HIDDEN_DESYNC, PRIMARY, USER, new_drones, params
 from cosim.radio.airtime import esb_airtime_s
 from cosim.radio.medium import Frame
 from cosim.radio.outcomes import Outcome
@@ -108,10 +110,11 @@ class SwarmFirmware:
         # the midpoint family's post-fire delays (named streams: building them or not changes no other numbers)
         hidden = self.params.schedule == HIDDEN_DESYNC
         self.dither_rngs = [stream(entropy, "firmware.dither", i) for i in range(n)] if hidden else []
-        self.rules = rules.rule_set(fw.phase_response, sw.law, fw.desync_rule)
-        receive, self.loop_kernel = bound.kernels_for(self.rules)
-        self._receive = _entry(receive, self.compiled)
-        self._arm_kernel, self._fire = _entry(kernels.arm, self.compiled), _entry(kernels.fire, self.compiled)
+        self.rules = rules.rule_set(fw.phase_response, sw.law, fw.desync_rule, fw.tx_schedule)
+        rule_kernels = bound.kernels_for(self.rules)
+        self.loop_kernel = rule_kernels.run
+        self._receive = _entry(rule_kernels.receive, self.compiled)
+        self._arm_kernel, self._fire = _entry(rule_kernels.arm, self.compiled), _entry(kernels.fire, self.compiled)
         self._own_pulse = _entry(kernels.own_pulse, self.compiled)
         self._pulse_phase = _entry(kernels.pulse_phase, self.compiled)
         self.flight = FlightCommand(cfg, d, position_estimate, self.compiled)
@@ -194,7 +197,7 @@ class SwarmFirmware:
         d.theta0[agent] += d.omega[agent] * (t - d.theta_t[agent])
         d.theta_t[agent] = t
         d.omega[agent] = TWO_PI * frequency_hz
-        if self.cfg.firmware.tx_schedule == TxSchedule.PRIMARY_PHASE:
+        if self.params.schedule in (PRIMARY, USER):  # theta times (or may time) the transmissions
             self._arm(agent)
 
     # -- phases and commands -----------------------------------------------------

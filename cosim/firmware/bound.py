@@ -1,29 +1,42 @@
 """The firmware's kernels compiled with a rule set bound in (:mod:`cosim.firmware.rules`).
 
-:func:`cosim.firmware.kernels.receive` calls the rules through the module
-globals ``phase_response``, ``swarming_law`` and ``desync_shift`` (in the
-kernels named by :data:`RULE_CALLERS`), and :func:`cosim.firmware.loop_kernels.run`
-calls ``receive``. For a rule set other than the built-ins, those kernels are
-compiled again from their own source with the user's functions as those
-globals: the rule is called directly (and may be inlined), as a built-in is.
+The kernels call the rules through module globals (``phase_response``,
+``swarming_law``, ``desync_shift``, ``tx_schedule``: :data:`cosim.firmware.rules.KINDS`).
+For a rule set other than the built-ins, every kernel of :data:`RULE_CALLERS`
+(those that call a rule, and those that call them) is compiled again from its
+own source with the user's functions and the rebound kernels as those globals:
+the rule is called directly (and may be inlined), as a built-in is.
 """
 
 from __future__ import annotations
 
 import hashlib
 import types
+from typing import NamedTuple
 
 from cosim.core.jit import jit
 from cosim.firmware import kernels, loop_kernels
 from cosim.firmware.rules import KINDS, Rule, RuleSet, source_sha256
 
-RULE_CALLERS = ("_couple", "_swarm", "_desync")  # the kernels that call a rule (kernels.receive calls them)
-BUILTINS = ("sine", "swarmalator", "midpoint")
-_KERNELS: dict[tuple[str, ...], tuple[Rule, Rule]] = {}
+RULE_CALLERS = ((kernels, "_couple"), (kernels, "_swarm"), (kernels, "_desync"), (kernels, "arm"),
+                (kernels, "receive"), (loop_kernels, "_arm"), (loop_kernels, "run"))
+"""The kernels compiled again per rule set, each after the kernels it calls."""
+BUILTINS = ("sine", "swarmalator", "midpoint", "")
 
 
-def kernels_for(rules: RuleSet) -> tuple[Rule, Rule]:
-    """``(receive, run)``: :func:`kernels.receive` and :func:`loop_kernels.run` with ``rules`` bound.
+class Kernels(NamedTuple):
+    """The kernels the firmware calls that reach a rule."""
+
+    receive: Rule
+    arm: Rule
+    run: Rule
+
+
+_KERNELS: dict[tuple[str, ...], Kernels] = {}
+
+
+def kernels_for(rules: RuleSet) -> Kernels:
+    """:func:`kernels.receive`, :func:`kernels.arm` and :func:`loop_kernels.run` with ``rules`` bound.
 
     The built-ins give the modules' own kernels; any other set gets them compiled
     again, named by a hash of the rules' names and sources (so numba's disk
@@ -31,17 +44,18 @@ def kernels_for(rules: RuleSet) -> tuple[Rule, Rule]:
     """
     names = tuple(name for name, _ in rules)
     if names == BUILTINS:
-        return kernels.receive, loop_kernels.run
+        return Kernels(kernels.receive, kernels.arm, loop_kernels.run)
     if names not in _KERNELS:
-        tag = hashlib.sha256("".join(n + source_sha256(fn) for n, fn in rules).encode()).hexdigest()[:16]
-        bound = {kind.global_name: fn for kind, (_, fn) in zip(KINDS.values(), rules, strict=True)}
-        helpers = {name: _rebind(getattr(kernels, name), tag, bound) for name in RULE_CALLERS}
-        receive = _rebind(kernels.receive, tag, helpers)
-        _KERNELS[names] = receive, _rebind(loop_kernels.run, tag, {"receive": receive})
+        tag = hashlib.sha256("".join(n + source_sha256(fn) for n, fn in rules if fn is not None).encode())
+        globals_ = {kind.global_name: fn for kind, (_, fn) in zip(KINDS.values(), rules, strict=True)}
+        rebound: dict[str, Rule] = {}
+        for module, name in RULE_CALLERS:
+            rebound[name] = _rebind(getattr(module, name), tag.hexdigest()[:16], {**globals_, **rebound})
+        _KERNELS[names] = Kernels(rebound["receive"], rebound["arm"], rebound["run"])
     return _KERNELS[names]
 
 
-def _rebind(kernel: Rule, tag: str, names: dict[str, Rule]) -> Rule:
+def _rebind(kernel: Rule, tag: str, names: dict[str, Rule | None]) -> Rule:
     """``kernel``'s source compiled with ``names`` as its globals, under a qualified name ending in ``tag``."""
     fn = getattr(kernel, "py_func", kernel)
     scope = {**fn.__globals__, **names}

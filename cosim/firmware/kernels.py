@@ -5,9 +5,11 @@ and frame ends) and the swarm loop (:mod:`cosim.firmware.loop_kernels`) call
 these same kernels; an interpreted run calls their ``py_func``. State is typed
 (:class:`~cosim.firmware.state.Drones`, :class:`~cosim.firmware.state.Params`,
 :class:`~cosim.firmware.slotted.Slots`). The pluggable rules are the module
-globals ``phase_response``, ``swarming_law`` and ``desync_shift`` (the
-built-ins of :mod:`cosim.firmware.coupling`); :mod:`cosim.firmware.rules`
-compiles :func:`receive` again with a user's rules bound in their place.
+globals ``phase_response``, ``swarming_law``, ``desync_shift`` (the built-ins
+of :mod:`cosim.firmware.coupling`) and ``tx_schedule`` (None: the built-in
+schedules are branches of :func:`arm`, and numba prunes the user's branch);
+:mod:`cosim.firmware.bound` compiles their callers again with a user's rules
+bound in their place.
 """
 
 from __future__ import annotations
@@ -20,13 +22,15 @@ from numpy.typing import NDArray
 from cosim.core.jit import jit
 from cosim.firmware import slotted
 from cosim.firmware.coupling import midpoint_shift, sine_response, swarmalator_law
+from cosim.firmware.rules import Rule
 from cosim.firmware.slotted import Slots
-from cosim.firmware.state import HIDDEN_DESYNC, PRIMARY, SLOTTED, Drones, Params
+from cosim.firmware.state import HIDDEN_DESYNC, PRIMARY, SLOTTED, USER, Drones, Params
 
 TWO_PI = 2.0 * math.pi
 phase_response = sine_response
 swarming_law = swarmalator_law
 desync_shift = midpoint_shift
+tx_schedule: Rule | None = None
 
 
 @jit
@@ -100,7 +104,9 @@ def arm(a: int, t: float, d: Drones, p: Params, s: Slots) -> float:
     """Drone a's next transmission: a new token (older timers become stale); returns the delay from ``t``, s (>= 0).
 
     primary_phase fires when theta wraps, the other schedules when psi wraps; the
-    slotted rule sets psi so that it wraps at the rule's next firing.
+    slotted rule sets psi so that it wraps at the rule's next firing; a user's
+    schedule (:mod:`cosim.firmware.rules`) reads the phases at psi's reference
+    time (the last firing or switch-on), so a re-arm that changes nothing keeps its time.
     """
     d.token[a] += 1
     psi0, psi_t, tx_period = d.psi0, d.psi_t, d.tx_period
@@ -109,6 +115,16 @@ def arm(a: int, t: float, d: Drones, p: Params, s: Slots) -> float:
         psi0[a], psi_t[a] = TWO_PI - TWO_PI / tx_period[a] * delay, t
     elif p.schedule == PRIMARY:
         delay = (TWO_PI - d.theta0[a]) / d.omega[a] - (t - d.theta_t[a])
+    elif p.schedule == USER and tx_schedule is not None:
+        ref, w = psi_t[a], d.omega[a]
+        psi, theta, omega, period = np.empty(1), np.empty(1), np.empty(1), np.empty(1)
+        psi[0], omega[0], period[0] = psi0[a], w, tx_period[a]
+        theta[0] = (d.theta0[a] + w * (ref - d.theta_t[a])) % TWO_PI
+        delay_s = tx_schedule(psi, theta, omega, period)[0]
+        due = ref + delay_s
+        if not delay_s >= 0.0 or (due == ref and d.last_fire[a] == ref):  # NaN, negative, or at its own firing
+            raise ValueError("firmware.tx_schedule must return a delay >= 0 s, and > 0 s at a firing")
+        delay = due - t  # t + delay is due exactly (0 <= t <= due), however often it is re-armed
     else:
         delay = (TWO_PI - psi0[a]) / (TWO_PI / tx_period[a]) - (t - psi_t[a])
     if 0.0 > delay:
@@ -248,7 +264,7 @@ def receive(idx: NDArray[np.int64], t: float, t_sent: float, theta_j: float, x_j
         last_sender[idx[r]] = sender
     dtheta = _couple(idx, t, t_sent, theta_j, d, p)
     _swarm(idx, dtheta, t, x_j, y_j, sender, est, d, p)
-    if p.schedule == PRIMARY:  # theta moved, and theta times the transmissions
+    if p.schedule == PRIMARY or p.schedule == USER:  # theta moved, and theta times (or may time) the transmissions
         for r in range(idx.size):
             rearm[r] = idx[r]
         return idx.size, 0

@@ -1,6 +1,6 @@
 """Pluggable firmware rules: their kinds and signatures, the built-ins, a user's ``"package.module:function"``.
 
-Three rule kinds take a user's function beside the built-in names. Each is
+Four rule kinds take a user's function beside the built-in names. Each is
 called with the receivers of one pulse, arrays in and arrays out (float64,
 C-contiguous, ``m`` receivers), and must be jittable by numba in nopython mode
 (plain NumPy and math on its arguments; cosim compiles a plain function itself):
@@ -20,6 +20,18 @@ C-contiguous, ``m`` receivers), and must be jittable by numba in nopython mode
     ``t_next`` advances its hidden phase by ``shift`` periods (the midpoint
     family: called at the first pulse after its own firing). ``slotted`` is a
     protocol with state of its own and has no user form.
+``firmware.tx_schedule`` (built-ins ``primary_phase``, ``periodic_random``, ``dual_phase``)
+    ``f(psi, theta, omega, tx_period_s) -> delay_s``, shapes (m,), read at one
+    instant: the hidden phase (rad: 0 at each firing, the random start phase at
+    switch-on, rising at ``2 pi / tx_period_s``), the primary phase (rad, mod
+    2 pi), its rate (rad/s) and the transmit period (s); returns the delay from
+    that instant to each drone's next transmission, s (>= 0, and > 0 at a firing
+    or it would fire forever at one instant). The instant is the drone's last
+    firing (or switch-on), theta as the pulses heard since moved it, and the rule
+    is asked again whenever theta moves (a heard pulse, a frequency change): a
+    re-arm that changes nothing keeps the time bit for bit, a delay already past
+    fires at once. The firing bookkeeping is ``periodic_random``'s (psi back to
+    0). The built-ins are protocol branches of :func:`cosim.firmware.kernels.arm`.
 
 The kernels of :mod:`cosim.firmware.kernels` and :mod:`cosim.firmware.loop_kernels`
 call the rules as module globals; :func:`cosim.firmware.bound.kernels_for`
@@ -55,6 +67,7 @@ class Kind:
     builtins: dict[str, Rule]
     trial: Callable[[], tuple[Any, ...]]
     shape: tuple[int, ...]
+    nonnegative: bool = False  # the trial call's values must be >= 0
 
 
 def _trial_phase() -> tuple[Any, ...]:
@@ -70,10 +83,15 @@ def _trial_desync() -> tuple[Any, ...]:
     return np.array([0.05, 0.2]), np.array([0.0, 0.12]), np.array([0.1, 0.25]), np.array([0.1, 0.1]), 0.5
 
 
+def _trial_schedule() -> tuple[Any, ...]:
+    return np.array([0.0, 2.0]), np.array([0.5, 6.0]), np.array([6.28, 6.9]), np.array([0.1, 0.1])
+
+
 KINDS = {kind.key: kind for kind in (
     Kind("firmware.phase_response", "phase_response", {"sine": coupling.sine_response}, _trial_phase, (2,)),
     Kind("swarming.law", "swarming_law", {"swarmalator": coupling.swarmalator_law}, _trial_law, (2, 2)),
     Kind("firmware.desync_rule", "desync_shift", {"midpoint": coupling.midpoint_shift}, _trial_desync, (2,)),
+    Kind("firmware.tx_schedule", "tx_schedule", {}, _trial_schedule, (2,), nonnegative=True),
 )}
 
 
@@ -119,6 +137,8 @@ def _load_user(kind: Kind, name: str) -> Rule:
         raise ValueError(f"trial call must return a float64 array of shape {kind.shape}, got {got}")
     if not np.isfinite(out).all():
         raise ValueError(f"trial call returned non-finite values {out.tolist()}")
+    if kind.nonnegative and (out < 0.0).any():
+        raise ValueError(f"trial call must return values >= 0, got {out.tolist()}")
     return rule
 
 
@@ -150,16 +170,21 @@ def user_rules_of(config: dict[str, Any]) -> dict[str, dict[str, str]]:
 
 
 class RuleSet(NamedTuple):
-    """The rules of one run, by config key: (name, compiled function)."""
+    """The rules of one run, in the order of :data:`KINDS`: (name, compiled function).
+
+    ``schedule`` is ``("", None)`` for a built-in schedule (a protocol branch, no rule).
+    """
 
     phase_response: tuple[str, Rule]
     law: tuple[str, Rule]
     desync: tuple[str, Rule]
+    schedule: tuple[str, Rule | None]
 
 
-def rule_set(phase_response: str, law: str, desync_rule: str) -> RuleSet:
-    """Load the three rules (``slotted`` leaves the midpoint built-in in place: its kernels ignore it)."""
-    phase_response, law, desync_rule = str(phase_response), str(law), str(desync_rule)
+def rule_set(phase_response: str, law: str, desync_rule: str, tx_schedule: str) -> RuleSet:
+    """Load the four rules (``slotted`` leaves the midpoint built-in in place: its kernels ignore it)."""
+    phase_response, law, desync_rule, tx_schedule = str(phase_response), str(law), str(desync_rule), str(tx_schedule)
     desync = "midpoint" if desync_rule == "slotted" else desync_rule
+    schedule = (tx_schedule, load("firmware.tx_schedule", tx_schedule)) if is_qualified(tx_schedule) else ("", None)
     return RuleSet((phase_response, load("firmware.phase_response", phase_response)),
-                   (law, load("swarming.law", law)), (desync, load("firmware.desync_rule", desync)))
+                   (law, load("swarming.law", law)), (desync, load("firmware.desync_rule", desync)), schedule)

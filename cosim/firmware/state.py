@@ -18,8 +18,9 @@ from cosim.core.state import BoolArray, FloatArray
 
 IntArray = NDArray[np.int64]
 
-# schedule codes: the midpoint family (the built-in midpoint rule or a user's) and the slotted rule of dual_phase
-PRIMARY, PERIODIC, HIDDEN_DESYNC, SLOTTED = 0, 1, 2, 3
+# schedule codes: the midpoint family (the built-in midpoint rule or a user's) and the slotted rule of dual_phase;
+# USER: a user's firmware.tx_schedule
+PRIMARY, PERIODIC, HIDDEN_DESYNC, SLOTTED, USER = 0, 1, 2, 3, 4
 SMOOTHING_CODES = {Smoothing.NONE: 0, Smoothing.EXPONENTIAL: 1, Smoothing.MOVING_AVERAGE: 2}
 SETPOINT_CODES = {SetpointMode.VELOCITY: 0, SetpointMode.POSITION: 1, SetpointMode.POSITION_STEP: 2}
 
@@ -91,8 +92,9 @@ class Params(NamedTuple):
 def params(cfg: SimConfig, slotted: bool) -> Params:
     """The constants of ``cfg``; ``slotted``: dual_phase runs the slotted rule."""
     sw, fw = cfg.swarming, cfg.firmware
-    schedule = {TxSchedule.PRIMARY_PHASE: PRIMARY, TxSchedule.PERIODIC_RANDOM: PERIODIC,
-                TxSchedule.DUAL_PHASE: SLOTTED if slotted else HIDDEN_DESYNC}[fw.tx_schedule]
+    schedule = USER if not isinstance(fw.tx_schedule, TxSchedule) else {
+        TxSchedule.PRIMARY_PHASE: PRIMARY, TxSchedule.PERIODIC_RANDOM: PERIODIC,
+        TxSchedule.DUAL_PHASE: SLOTTED if slotted else HIDDEN_DESYNC}[fw.tx_schedule]
     law = np.array([sw.a, sw.b, sw.j, sw.length_scale_m, sw.min_distance_m])
     return Params(cfg.oscillator.coupling_k, sw.smoothing_alpha, sw.position_gain * sw.length_scale_m, sw.max_lead_m,
                   sw.velocity_gain_per_s * sw.length_scale_m, sw.max_speed_m_s, fw.desync_alpha,
