@@ -37,8 +37,6 @@ from cosim.core.rng import new_entropy
 from cosim.core.world import World
 from cosim.io import provenance
 from cosim.io.recorder import Recorder
-from cosim.models.pulse_coupled import PulseCoupledModel
-from cosim.models.swarmalator import SwarmalatorModel
 from cosim.radio.outcomes import FLAG_MEANINGS, Outcome
 
 
@@ -170,9 +168,14 @@ def _reason(exc: OSError) -> str:
 
 def build_model(cfg: SimConfig, entropy: int) -> RunModel:
     """The simulation ``cfg.model`` names, built from root seed ``entropy``."""
+    # imported here: the reference models pull in scipy.integrate (~0.2 s), which drone runs never need
     if cfg.model == Model.SWARMALATOR:
+        from cosim.models.swarmalator import SwarmalatorModel
+
         return SwarmalatorModel(cfg, entropy)
     if cfg.model == Model.PULSE_COUPLED:
+        from cosim.models.pulse_coupled import PulseCoupledModel
+
         return PulseCoupledModel(cfg, entropy)
     return World(cfg, entropy)
 

@@ -11,9 +11,10 @@ tree. Drones move slowly against radio ranges, so rebuilds are rare.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
 
 from cosim.config.models import Culling
 from cosim.core.state import FloatArray
@@ -59,7 +60,7 @@ class Neighbours:
         self._radius = range_m + 2.0 * margin_m
         self._margin2 = margin_m * margin_m
         self._built: FloatArray | None = None
-        self._tree: cKDTree | None = None
+        self._tree: Any = None  # a scipy.spatial.cKDTree once built
         self._cache: dict[int, IntArray] = {}
         self._table: tuple[IntArray, IntArray] | None = None
         self.n_builds = 0
@@ -77,6 +78,8 @@ class Neighbours:
         if not self.stale(position):
             return
         self._built = position.copy()
+        from scipy.spatial import cKDTree  # here: ~0.4 s to import, and most runs never cull
+
         self._tree = cKDTree(self._built)
         self._cache.clear()
         self._table = None
