@@ -417,3 +417,20 @@ def test_config_error_with_force_touches_nothing(
     rc = main(["run", str(N5), "--out", str(tmp_path), "--force", "--quiet", "--set", "duration_s=-1"])
     assert rc == ExitCode.CONFIG
     assert sorted(p.name for p in tmp_path.iterdir()) == [existing[0].name]
+
+
+@pytest.mark.parametrize(("config", "loads"), [(SMOKE, True), (CONFIGS / "paper" / "pco_n9.toml", False)],
+                         ids=["drone", "pulse_coupled"])
+def test_numba_is_loaded_before_the_result_file_exists(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                       config: Path, loads: bool) -> None:
+    """A drone run pays numba's start-up (~0.7 s) before its .part exists, where a signal exits at once.
+
+    Inside the run a signal waits for the next safe point: had the first kernel call
+    paid the start-up there, a signal at that moment would wait that long.
+    """
+    parts_at_load: list[list[Path]] = []
+    real = cosim.core.runner.load_machinery
+    monkeypatch.setattr(cosim.core.runner, "load_machinery",
+                        lambda: (parts_at_load.append(list(tmp_path.glob("*.part"))), real())[-1])
+    run_cli(config, tmp_path, duration=0.5)
+    assert parts_at_load == ([[]] if loads else [])  # called once, with no file yet; never for a numba-free model

@@ -10,7 +10,7 @@ random in a 30 m x 30 m x (10-30 m) box (every pair in range), each sending a
 * ``simple``: ``SimpleNetDevice`` on a ``SimpleChannel`` at 250 kb/s, where every
   frame reaches every other node and nothing collides (ns-3's kernel floor);
 * ``aloha``: ``AlohaNoackNetDevice`` with ``HalfDuplexIdealPhy`` at 250 kb/s on a
-  ``SingleModelSpectrumChannel`` with Friis loss, 0 dBm over the 5 MHz Wi-Fi
+  ``SingleModelSpectrumChannel`` with Friis loss, 0 dBm over 5 MHz of the 2.4 GHz ISM band
   spectrum model, thermal noise: pure ALOHA, half duplex, a frame is received if
   its SINR supports the PHY rate over the whole frame (the closest ns-3 model to
   cosim's radio).
@@ -87,7 +87,7 @@ NetDeviceContainer SimpleDevices(NodeContainer nodes, uint64_t rateBps)
 NetDeviceContainer AlohaDevices(NodeContainer nodes, uint64_t rateBps, double txPowerW)
 {
     Ptr<SpectrumChannel> channel = SpectrumChannelHelper::Default().Create();  // Friis, speed of light
-    WifiSpectrumValue5MhzFactory spectrum;
+    SpectrumValue5MhzFactory spectrum;  // 2.4 GHz ISM band, 5 MHz channels (ism-spectrum-value-helper.h)
     AdhocAlohaNoackIdealPhyHelper helper;
     helper.SetChannel(channel);
     helper.SetTxPowerSpectralDensity(spectrum.CreateTxPowerSpectralDensity(txPowerW, 1));

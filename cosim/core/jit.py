@@ -73,6 +73,22 @@ class Bound:
         return self._call(*self.args)
 
 
+def load_machinery() -> None:
+    """Pay numba's one-off start (~0.7 s: its code generator, the first kernel from the disk cache) now.
+
+    The runner calls it before the result file exists, where a signal ends the
+    process at once; else the first kernel call inside the run pays it, and a
+    signal waits that long for the next safe point.
+    """
+    if numba is not None:
+        _smallest_kernel(0.0)
+
+
+@jit
+def _smallest_kernel(x: float) -> float:
+    return x
+
+
 def code_name(compiled: bool) -> str:
     """How a result file names the code that ran a model part (the attrs ``*_code``)."""
     return "compiled (numba)" if compiled else "interpreted (python)"

@@ -31,7 +31,7 @@ from cosim.config.events import events_after_end
 from cosim.config.loader import LoadedConfig
 from cosim.config.models import SCHEMA_VERSION, Model, SimConfig
 from cosim.core import interrupt
-from cosim.core.jit import watch_compiles
+from cosim.core.jit import load_machinery, watch_compiles
 from cosim.core.model import RunModel
 from cosim.core.rng import new_entropy
 from cosim.core.world import World
@@ -117,6 +117,8 @@ def run(loaded: LoadedConfig, out_dir: Path, *, force: bool = False, progress: b
     wall0 = time.perf_counter()
     notice = _CompileNotice(progress)
     with watch_compiles(notice.started, notice.finished):
+        if cfg.model == Model.DRONE:  # its kernels are compiled: load numba now, while a signal exits at once
+            load_machinery()
         model = build_model(cfg, entropy)
     with interrupt.deferring():
         return _record(loaded, model, final, entropy, wall0, argv, notice, observe)
