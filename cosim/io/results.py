@@ -70,6 +70,11 @@ def check_result(path: str | Path, require: Mapping[str, Sequence[str]] | None =
         or a required dataset missing.
     """
     path = Path(path)
+    key = _key(path)
+    known = None if key is None else _VERIFIED.get(key)
+    if known is not None:  # checked whole before and unchanged since
+        _check_datasets(path, require or {}, known)
+        return
     if path.is_dir():
         raise ResultError(f"{path}: is a directory, not a result file")
     if not path.is_file():
@@ -95,9 +100,7 @@ def check_result(path: str | Path, require: Mapping[str, Sequence[str]] | None =
     absent = [n for n in REQUIRED_NODES if n not in nodes]
     if absent:
         raise ResultError(f"{path}: not a cosim result (missing {', '.join(absent)})")
-    if require:
-        _check_datasets(path, require)
-    _verify(path)
+    _check_datasets(path, require or {}, _verify(path))
 
 
 _VERIFIED: dict[tuple[str, int, int, int], dict[str, tuple[str, ...]]] = {}
@@ -107,8 +110,9 @@ every reader checks, each file is checked once."""
 
 def _verify(path: Path) -> dict[str, tuple[str, ...]]:
     """Every dataset read (checksums) and checked against the schema (:mod:`cosim.io.schema`); their dims."""
-    stat = path.stat()
-    key = (str(path.resolve()), stat.st_ino, stat.st_size, stat.st_mtime_ns)
+    key = _key(path)
+    if key is None:
+        raise ResultError(f"{path}: no such file")
     known = _VERIFIED.get(key)
     if known is not None:
         return known
@@ -124,6 +128,15 @@ def _verify(path: Path) -> dict[str, tuple[str, ...]]:
     return dims
 
 
+def _key(path: Path) -> tuple[str, int, int, int] | None:
+    """What :data:`_VERIFIED` knows a file by; None if it cannot be stat'ed."""
+    try:
+        stat = path.stat()
+    except OSError:
+        return None
+    return (str(path.resolve()), stat.st_ino, stat.st_size, stat.st_mtime_ns)
+
+
 def _skew(version: Any) -> str:
     if not isinstance(version, int):
         return ""
@@ -131,13 +144,10 @@ def _skew(version: Any) -> str:
     return ": upgrade cosim to read it" if version > newest else ": an older layout; rerun the config"
 
 
-def _check_datasets(path: Path, require: Mapping[str, Sequence[str]]) -> None:
-    try:
-        with h5py.File(path, "r") as f:
-            missing = [f"{group}/{name}".lstrip("/") for group, names in require.items() for name in names
-                       if not isinstance(f.get(f"{group}/{name}" if group else name), h5py.Dataset)]
-    except READ_ERRORS as exc:
-        raise ResultError(f"{path}: damaged HDF5 file: {one_line(exc, 300)}") from None
+def _check_datasets(path: Path, require: Mapping[str, Sequence[str]], dims: Mapping[str, tuple[str, ...]]) -> None:
+    """Refuse the file if a required dataset is not among those its check found (``dims``, by path)."""
+    missing = [f"{group}/{name}".lstrip("/") for group, names in require.items() for name in names
+               if f"{group}/{name}".lstrip("/") not in dims]
     if missing:
         raise ResultError(f"{path}: not a usable result (no dataset {', '.join(missing)})")
 

@@ -210,7 +210,7 @@ def _write_sidecar(final: Path, tail_s: float | None) -> dict[str, Any]:
     """Summarise ``final`` (and its last ``tail_s``) into its sidecar, atomically; return the record."""
     stat = final.stat()
     attrs = read_attrs(final)
-    radio = open_radio(final)  # opened once: an xarray open costs more than a short run
+    radio = open_radio(final)  # read once for both summaries
     metrics = summarize(final, radio)
     if tail_s is not None:
         metrics.update(tail_metrics(radio, float(attrs["duration_s"]), tail_s))
