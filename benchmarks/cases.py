@@ -261,7 +261,36 @@ def world_case(config: str, sets: list[str], label: str | None, numpy: bool = Fa
         "culled": bool(getattr(world.medium, "culled", False)),
         "kernel_events": sum(next(env._eid) for env in envs), "events_counted": "scheduled",
         "frames": world.n_frames, "receptions_offered": world.n_frames * (n - 1), "peak_rss_mib": peak_rss_mib(),
+        "loop_calls": getattr(world.radio_loop, "n_calls", None),
     }
+
+
+def wake_case(config: str, sets: list[str], calls: int) -> Record:
+    """The swarm radio loop's fixed cost per wake-up: ``RadioLoop._advance`` with nothing due, ``calls`` times.
+
+    A World of CONFIG runs 1 s past the take-off (kernels loaded, timers armed);
+    then the loop is advanced to a limit of -inf, so the kernel returns at once:
+    the time is its dispatch and argument unboxing plus the shell's bookkeeping.
+    """
+    import math
+
+    from cosim.config.loader import load_config
+
+    try:
+        from cosim.core.world import World
+    except ImportError:  # a checkout before cosim/core (02f6402): this case measures it as it stands
+        from cosim.world import World  # type: ignore[import-not-found, no-redef]
+
+    cfg = load_config(config, sets).config
+    world = World(cfg, cfg.seed if cfg.seed is not None else 0)
+    world.run(min(cfg.duration_s, cfg.takeoff.duration_s + 1.0))
+    loop = world.radio_loop
+    if loop is None:
+        raise SystemExit(f"no swarm radio loop: {world.radio_loop_reason}")
+    advance = loop._advance
+    _, times = timed(lambda: [advance(-math.inf, math.nan) for _ in range(calls)])
+    return {"scenario": f"{cfg.name} loop wake-up", "N": len(world.ids), "calls": calls, **times,
+            "us_per_call": times["cpu_s"] / calls * 1e6}
 
 
 def main() -> None:
@@ -281,6 +310,10 @@ def main() -> None:
         p.add_argument("--label", help="scenario name of the record")
         if name == "world":
             p.add_argument("--numpy", action="store_true", help="every kernel interpreted (World(compiled=False))")
+    w = sub.add_parser("wake")
+    w.add_argument("--config", required=True)
+    w.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config override")
+    w.add_argument("--calls", type=int, default=100_000)
     a = ap.parse_args()
     if a.case == "import":
         record = import_case()
@@ -288,6 +321,8 @@ def main() -> None:
         record = broadcast_case(a.n, a.fidelity, a.sim_s, a.seed)
     elif a.case == "pipeline":
         record = pipeline_case(a.config, a.set, a.label)
+    elif a.case == "wake":
+        record = wake_case(a.config, a.set, a.calls)
     else:
         record = world_case(a.config, a.set, a.label, a.numpy)
     print(json.dumps(record))

@@ -21,7 +21,7 @@ checks what an event needs before it pops it, so a call can stop and resume anyw
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -34,6 +34,9 @@ from cosim.firmware.slotted import Slots
 from cosim.firmware.state import HIDDEN_DESYNC, Drones, Params
 from cosim.radio import kernels as rk
 from cosim.radio.outcomes import Outcome
+
+if TYPE_CHECKING:
+    from cosim.firmware.loop_state import LoopState
 
 TIMER, END = 0, 1
 SEQ, KIND, ARG, TOKEN = 0, 1, 2, 3  # rows of hi
@@ -141,16 +144,15 @@ def _arm(a: int, t: float, lp: Loop, d: Drones, p: Params, s: Slots) -> None:
 
 
 @jit
-def run(limit: float, t_wake: float, deaf_s: float, loop: tuple, F: NDArray[np.float64], I: NDArray[np.int64],
-        R: NDArray[np.int8], pos: NDArray[np.float64], status: NDArray[np.int8], est: NDArray[np.float64],
-        drones: tuple, params: tuple, slots: tuple) -> int:
+def run(limit: float, t_wake: float, deaf_s: float, state: LoopState, F: NDArray[np.float64], I: NDArray[np.int64],
+        R: NDArray[np.int8], pos: NDArray[np.float64], status: NDArray[np.int8], est: NDArray[np.float64]) -> int:
     """Handle the heap's events while their time is ``< limit`` or ``== t_wake``; return a status.
 
     ``limit``: the time of the next event of the rest of the world, s; nothing
     else touches the swarm before it. ``deaf_s``: ramp-up + airtime of a pulse, s.
-    ``loop``, ``drones``, ``params``, ``slots``: the fields of :class:`Loop`,
-    :class:`~cosim.firmware.state.Drones`, :class:`~cosim.firmware.state.Params`
-    and :class:`~cosim.firmware.slotted.Slots` as plain tuples (cheaper to pass).
+    ``state``: the :class:`Loop`, :class:`~cosim.firmware.state.Drones`,
+    :class:`~cosim.firmware.state.Params` and :class:`~cosim.firmware.slotted.Slots`
+    in one :func:`~cosim.firmware.loop_state.loop_state`.
     ``F``, ``I``, ``R``: the medium's slot arrays; ``est``: the drones' position estimates.
     ``csr``: every sender's candidate receivers, ``indptr`` (n + 1) then
     ``indices`` (read only if ``L[L_CULLED]``). ``dither`` (n, m): post-fire
@@ -161,7 +163,7 @@ def run(limit: float, t_wake: float, deaf_s: float, loop: tuple, F: NDArray[np.f
     uniforms, and the call returns for a refill before the next event, as the
     per-event path refills after each.
     """
-    lp, d, p, s = Loop(*loop), Drones(*drones), Params(*params), Slots(*slots)
+    lp, d, p, s = state.loop, state.drones, state.params, state.slots
     # tuple fields bound once: reading one inside the loop costs a reference count per access
     ht, hi, L, dither, slot_f, slot_i = lp.ht, lp.hi, lp.L, lp.dither, lp.slot_f, lp.slot_i
     out_i, out_f, out_o = lp.out_i, lp.out_f, lp.out_o

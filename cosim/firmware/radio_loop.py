@@ -39,6 +39,7 @@ from simpy.events import URGENT, Event
 from cosim.core.kernel import event_at
 from cosim.core.state import SwarmState
 from cosim.firmware import loop_kernels as lk
+from cosim.firmware.loop_state import loop_state
 from cosim.radio.base import FrameBlock
 from cosim.radio.compiled import CompiledMedium
 
@@ -81,7 +82,7 @@ class RadioLoop:
     def __init__(self, env: simpy.Environment, medium: CompiledMedium, firmware: SwarmFirmware,
                  state: SwarmState) -> None:
         n = state.n_agents
-        self._env, self._medium, self._fw, self._state = env, medium, firmware, state
+        self._env, self._medium, self._fw, self._swarm = env, medium, firmware, state
         medium.hand_over("swarm radio loop")
         cap = 4 * n + 64
         L = self._L = np.zeros(lk.N_L, dtype=np.int64)
@@ -100,13 +101,13 @@ class RadioLoop:
         self._wake_at, self._wake_token = math.inf, 0
         self.n_calls = 0
         self._run = firmware.loop_kernel
-        self._fw_args = (tuple(firmware.drones), tuple(firmware.params), tuple(firmware.slots))
-        self._loop_args = tuple(self._lp)
+        self._state = loop_state(self._lp, firmware.drones, firmware.params, firmware.slots)
 
     def _replace(self, **arrays: np.ndarray) -> None:
         """Swap some of the loop's arrays (grown or refilled ones)."""
         self._lp = self._lp._replace(**arrays)
-        self._loop_args = tuple(self._lp)
+        fw = self._fw
+        self._state = loop_state(self._lp, fw.drones, fw.params, fw.slots)
 
     def push_timer(self, agent: int, token: int, t: float) -> None:
         """Arm ``agent``'s transmit timer for ``t`` (from a world event: start, join, set_frequency)."""
@@ -139,8 +140,8 @@ class RadioLoop:
         while True:
             self.n_calls += 1
             F, I, R = medium.slot_arrays
-            status = self._run(limit, now, self._deaf_s, self._loop_args, F, I, R, self._state.position,
-                               self._state.status, est, *self._fw_args)
+            status = self._run(limit, now, self._deaf_s, self._state, F, I, R, self._swarm.position,
+                               self._swarm.status, est)
             if status == lk.DONE:
                 break
             self._provide(status)
