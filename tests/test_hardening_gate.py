@@ -185,12 +185,12 @@ def _poisoned_tick(poison: str) -> type[LighthouseEstimator]:
             if t >= 0.5:
                 real = self._tick
 
-                def tick() -> None:
-                    real()
-                    if poison == "nan":
+                def tick() -> bool:
+                    if poison == "nan":  # before the kernel, whose own finiteness check must find it
                         self.P[1, 4, 4] = np.nan
-                    else:
-                        raise ZeroDivisionError("float division by zero")
+                        return bool(real())
+                    real()
+                    raise ZeroDivisionError("float division by zero")
 
                 self._tick = tick  # type: ignore[method-assign]
             super()._advance(t)

@@ -271,8 +271,8 @@ def sweep_update(position: FloatArray, R_true: FloatArray, measured: BoolArray, 
 
 
 @jit
-def tick(truth: Truth, imu: ImuState, sw: Sweeps, th: Throttle, gate: Gate, filt: Filter) -> None:
-    """One estimator tick at ``truth.t[0]`` for every drone, in place.
+def tick(truth: Truth, imu: ImuState, sw: Sweeps, th: Throttle, gate: Gate, filt: Filter) -> bool:
+    """One estimator tick at ``truth.t[0]`` for every drone, in place; whether ``filt.x`` and ``filt.P`` stay finite.
 
     The IMU sample (12 n standard normals); for each station ``b`` every sweep with
     ``next_sweep[b] <= t`` (then moved on by its period), measured where the drones were at
@@ -313,3 +313,13 @@ def tick(truth: Truth, imu: ImuState, sw: Sweeps, th: Throttle, gate: Gate, filt
             sw.next_sweep[b] += sw.periods[b]
     if any_flying:
         predict(filt.x, filt.P, filt.q, filt.R, imu.f, imu.omega, flying, filt.dt, filt.gravity, filt.Q)
+    return _all_finite(filt.x) and _all_finite(filt.P)
+
+
+@jit
+def _all_finite(a: FloatArray) -> bool:
+    """Whether no value of ``a`` is NaN or infinite."""
+    for v in a.flat:
+        if not math.isfinite(v):
+            return False
+    return True

@@ -253,10 +253,10 @@ class LighthouseEstimator:
             draws.reserve(k)
         self._truth.t[0] = t
         try:
-            self._tick()
+            finite = self._tick()
         except ArithmeticError as exc:  # e.g. ZeroDivisionError: a singular innovation in the joint update
             raise self._failure(t, f"{type(exc).__name__} in the filter ({exc})") from None
-        if not (np.isfinite(self.x).all() and np.isfinite(self.P).all()):
+        if not finite:
             raise self._failure(t, "the filter diverged")
 
     def _failure(self, t: float, why: str) -> NumericalError:
