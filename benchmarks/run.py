@@ -14,6 +14,7 @@ See benchmarks/README.md for what each case measures.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -30,7 +31,6 @@ from scaling import exponent_lines, plot
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
-CASES = HERE / "cases.py"
 CONFIG = "configs/n5_quincunx.toml"
 FULL_CONFIG = "configs/n5_quincunx_quadrotor.toml"
 SWARM_CONFIG = "configs/range_limited_n100.toml"
@@ -55,6 +55,11 @@ class Case:
     argv: tuple[str, ...]
     skip: str | None = None
     repeat: int = 1
+
+    @property
+    def name(self) -> str:
+        """What ``--only`` matches: the label's values, e.g. ``broadcast 200 physical cosim``."""
+        return " ".join(str(v) for v in self.label.values())
 
 
 def plan(quick: bool, sim_s: float, seed: int) -> list[Case]:
@@ -99,20 +104,38 @@ def swarm_cases(quick: bool) -> list[Case]:
     return cases
 
 
-def run_case(case: Case) -> Record:
-    """Run one case (or record why not); of repeats, the run with the median CPU time, all CPU times kept."""
+def run_case(case: Case, against: Path | None = None) -> list[Record]:
+    """Run one case (or record why not); of repeats, the run with the median CPU time, all CPU times kept.
+
+    With ``against`` (another checkout with its own ``.venv``), each repeat runs there
+    right after here, with the same arguments: the second record is that checkout's.
+    """
     if case.skip is not None:
-        return {**case.label, "skipped": case.skip}
-    runs = sorted((run_once(case.argv) for _ in range(case.repeat)), key=lambda r: r["cpu_s"])
-    return {**runs[len(runs) // 2], "repeats": len(runs), "cpu_s_runs": [r["cpu_s"] for r in runs]}
+        return [{**case.label, "skipped": case.skip}]
+    trees = [ROOT] if against is None else [ROOT, against]
+    runs: list[list[Record]] = [[] for _ in trees]
+    for _ in range(case.repeat):
+        for i, root in enumerate(trees):
+            runs[i].append(run_once(case.argv, root))
+    out = []
+    for root, tree_runs in zip(trees, runs, strict=True):
+        tree_runs.sort(key=lambda r: r["cpu_s"])
+        record = {**tree_runs[len(tree_runs) // 2], "repeats": len(tree_runs),
+                  "cpu_s_runs": [r["cpu_s"] for r in tree_runs]}
+        if root != ROOT:
+            record["against"] = _git("rev-parse", "--short", "HEAD", root=root)
+        out.append(record)
+    return out
 
 
-def run_once(argv: tuple[str, ...]) -> Record:
-    """One run of ``cases.py ARGV`` in a fresh interpreter; its record plus the load average before it."""
-    print(f"  {' '.join(argv)} ...", end="", file=sys.stderr, flush=True)
+def run_once(argv: tuple[str, ...], root: Path = ROOT) -> Record:
+    """One run of ``cases.py ARGV`` of checkout ``root`` in a fresh interpreter (its ``.venv`` unless this one's)."""
+    python = sys.executable if root == ROOT else str(root / ".venv" / "bin" / "python")
+    print(f"  {'' if root == ROOT else '[against] '}{' '.join(argv)} ...", end="", file=sys.stderr, flush=True)
     load = _loadavg()
     t0 = time.perf_counter()
-    done = subprocess.run([sys.executable, str(CASES), *argv], cwd=ROOT, capture_output=True, text=True, check=False)
+    done = subprocess.run([python, str(root / "benchmarks" / "cases.py"), *argv], cwd=root, capture_output=True,
+                          text=True, check=False)
     if done.returncode != 0:
         sys.exit(f"\ncase {' '.join(argv)} failed (exit {done.returncode}):\n{done.stderr}")
     print(f" {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
@@ -154,8 +177,10 @@ def derive(r: Record) -> Record:
 
 
 def find(records: list[Record], scenario: str, n: int | None = None, fidelity: str | None = None) -> Record | None:
-    """The measured record of a case, or None if absent or skipped."""
+    """The measured record of a case (of this checkout), or None if absent or skipped."""
     for r in records:
+        if "against" in r:
+            continue
         if r["scenario"] == scenario and n in (None, r.get("N")) and fidelity in (None, r.get("fidelity")):
             return None if "skipped" in r else r
     return None
@@ -193,6 +218,8 @@ def table(records: list[Record]) -> str:
             cells = [r["scenario"], r["fidelity"], str(r["N"]), f"skipped ({r['skipped']})"] + [""] * (len(COLUMNS) - 4)
         else:
             cells = [cell(r.get(key), fmt) for _, key, fmt in COLUMNS]
+            if "against" in r:
+                cells[0] += f" ({r['against']})"
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -221,6 +248,7 @@ def summary(records: list[Record]) -> list[str]:
         out.append(f"Cold `import cosim.core.runner` (excluded above): {imp['wall_s']:.3f} s wall, "
                    f"{imp['cpu_s']:.3f} s CPU.")
     out += ratio_lines(records)
+    out += against_lines(records)
     out += swarm_lines(records)
     out += exponent_lines(records)
     pipe, world = find(records, "n5_quincunx pipeline"), find(records, "n5_quincunx world only")
@@ -252,6 +280,19 @@ def swarm_lines(records: list[Record]) -> list[str]:
                    f"({r['sim_s_per_wall_s']:.2f}x wall; "
                    f"target >= {target:g}x: {'met' if rate >= target else 'NOT met'}), "
                    f"peak RSS {r['peak_rss_mib']:.0f} MiB, result {r['output_bytes'] / 2**20:.1f} MiB.")
+    return out
+
+
+def against_lines(records: list[Record]) -> list[str]:
+    """Per case run in both checkouts (``--against``): sim-s per CPU-s here and there, and their ratio."""
+    out = []
+    for there in (r for r in records if "against" in r and "skipped" not in r):
+        here = find(records, there["scenario"], there.get("N"), there.get("fidelity"))
+        if here is not None:
+            out.append(f"{there['scenario']}, N = {there.get('N')}: {here['sim_s_per_cpu_s']:,.1f} sim-s/CPU-s here "
+                       f"vs {there['sim_s_per_cpu_s']:,.1f} at {there['against']} "
+                       f"({here['sim_s_per_cpu_s'] / there['sim_s_per_cpu_s']:.2f}x; CPU s {here['cpu_s']:.3f} "
+                       f"vs {there['cpu_s']:.3f}, medians).")
     return out
 
 
@@ -296,8 +337,8 @@ def _loadavg() -> str:
     return " ".join(Path("/proc/loadavg").read_text().split()[:3])
 
 
-def _git(*args: str) -> str:
-    return subprocess.run(["git", "-C", str(ROOT), *args], capture_output=True, text=True, check=False).stdout.strip()
+def _git(*args: str, root: Path = ROOT) -> str:
+    return subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True, check=False).stdout.strip()
 
 
 def meta(argv: list[str]) -> Record:
@@ -323,11 +364,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sim-s", type=float, default=60.0, help="simulated seconds of the broadcast cases")
     ap.add_argument("--seed", type=int, default=1, help="positions and phases of the broadcast cases")
     ap.add_argument("--only", action="append", metavar="TEXT",
-                    help="run only the cases whose scenario contains TEXT (repeatable)")
+                    help="run only the cases whose scenario, N, fidelity contain TEXT, e.g. 'broadcast 200 physical' "
+                         "(repeatable)")
+    ap.add_argument("--repeats", type=int, default=1, help="run every case at least this often (the median is kept)")
+    ap.add_argument("--against", type=Path, metavar="CHECKOUT",
+                    help="another checkout with its own .venv: every case runs there too, right after here")
     a = ap.parse_args(argv)
     info = meta(sys.argv if argv is None else argv)
-    cases = [c for c in plan(a.quick, a.sim_s, a.seed) if not a.only or any(t in c.label["scenario"] for t in a.only)]
-    records = [run_case(case) for case in cases]
+    cases = [c for c in plan(a.quick, a.sim_s, a.seed) if not a.only or any(t in c.name for t in a.only)]
+    cases = [dataclasses.replace(c, repeat=max(c.repeat, a.repeats)) for c in cases]
+    records = [r for case in cases for r in run_case(case, a.against)]
     if a.ns3 is not None:
         records += ns3_records(a.ns3)
     records = [r if "skipped" in r else derive(r) for r in records]

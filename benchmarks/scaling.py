@@ -18,7 +18,8 @@ def series(records: list[Record]) -> dict[str, list[tuple[int, float]]]:
     for r in records:
         if "skipped" in r or not r.get("N") or not r.get("sim_s") or not r.get("cpu_s"):
             continue
-        out.setdefault(f"{r['scenario']} / {r['fidelity']}", []).append((int(r["N"]), r["cpu_s"] / r["sim_s"]))
+        tree = f" ({r['against']})" if "against" in r else ""
+        out.setdefault(f"{r['scenario']} / {r['fidelity']}{tree}", []).append((int(r["N"]), r["cpu_s"] / r["sim_s"]))
     return {k: sorted(v) for k, v in out.items() if len({n for n, _ in v}) >= MIN_POINTS}
 
 
