@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
+import subprocess
+import sys
 from collections.abc import Callable
 from pathlib import Path
 
@@ -17,6 +20,41 @@ SHIPPED_CONFIGS = sorted(p for p in CONFIGS.rglob("*.toml")
                          if "sweeps" not in p.parts and not p.name.startswith("envelope"))
 
 RunFn = Callable[..., Path]
+WARM_UP_KEY = "cosim/kernel-warm-up"
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """In an xdist controller, compile the shared kernels once before the workers start.
+
+    Skipped when cosim's sources, Python and numba are those of the last
+    warm-up (the stamp in pytest's cache): numba's cache then holds them.
+    """
+    config = session.config
+    cache = getattr(config, "cache", None)
+    if hasattr(config, "workerinput") or config.pluginmanager.getplugin("dsession") is None or cache is None:
+        return
+    stamp = _source_stamp()
+    if cache.get(WARM_UP_KEY, None) != stamp:
+        print("compiling the kernels the workers share, once per source change ...", file=sys.stderr, flush=True)
+        done = subprocess.run([sys.executable, str(ROOT / "tests" / "warm_up_kernels.py")], check=False)
+        if done.returncode == 0:  # else the tests that run those configs report why
+            cache.set(WARM_UP_KEY, stamp)
+
+
+def _source_stamp() -> str:
+    """A digest of what numba's cache depends on: each source's path, size and mtime, Python, numba."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        numba_version = version("numba")
+    except PackageNotFoundError:
+        numba_version = "none"
+    digest = hashlib.sha256(f"{sys.version} {numba_version}".encode())
+    for path in sorted((ROOT / "cosim").rglob("*.py")):
+        st = path.stat()
+        digest.update(f"{path.relative_to(ROOT)} {st.st_size} {st.st_mtime_ns}\n".encode())
+    return digest.hexdigest()
 
 
 def run_cli(config: Path, out: Path, *sets: str, seed: int | None = None, duration: float | None = None,
