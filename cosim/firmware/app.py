@@ -48,6 +48,7 @@ from cosim.core.state import FloatArray, Status, SwarmState
 from cosim.firmware import bound, kernels, rules
 from cosim.firmware.command import FlightCommand
 from cosim.firmware.coupling import TWO_PI, wrap_phase
+from cosim.firmware.loop_state import as_struct
 from cosim.firmware.payload import PULSE_BYTES, decode_pulse, encode_pulse
 from cosim.firmware.slotted import NO_SENDER, SlottedDesync, empty_slots
 from cosim.firmware.state import HIDDEN_DESYNC, PRIMARY, USER, new_drones, params
@@ -107,6 +108,9 @@ class SwarmFirmware:
         d.slot_s[:] = d.tx_period
         d.last_sender[:] = NO_SENDER
         self.params = params(cfg, self.slotted is not None)
+        # what the kernels take: compiled, the same arrays as structrefs (one reference count per call, not per array)
+        self.kernel_drones = as_struct(d) if self.compiled else d
+        self.kernel_slots = as_struct(self.slots) if self.compiled else self.slots
         # the midpoint family's post-fire delays (named streams: building them or not changes no other numbers)
         hidden = self.params.schedule == HIDDEN_DESYNC
         self.dither_rngs = [stream(entropy, "firmware.dither", i) for i in range(n)] if hidden else []
@@ -223,7 +227,7 @@ class SwarmFirmware:
     def _arm(self, agent: int) -> None:
         """(Re)schedule drone ``agent``'s next transmission (:func:`kernels.arm`); older timers become stale."""
         now = float(self.env.now)  # an int at t = 0: one compiled signature, not two
-        delay = self._arm_kernel(agent, now, self.drones, self.params, self.slots)
+        delay = self._arm_kernel(agent, now, self.kernel_drones, self.params, self.kernel_slots)
         token = int(self.drones.token[agent])
         if self._loop is not None:
             self._loop.push_timer(agent, token, now + delay)
@@ -237,7 +241,7 @@ class SwarmFirmware:
             return
         t = float(self.env.now)
         u = self.dither_rngs[agent].random() if self.dither_rngs else 0.0
-        if not self._fire(agent, t, u, d, self.params, self.slots):  # the slotted rule re-slotted instead
+        if not self._fire(agent, t, u, self.kernel_drones, self.params, self.kernel_slots):  # slotted: re-slotted
             self._count_reslots(1)
             self._arm(agent)
             return
@@ -246,7 +250,7 @@ class SwarmFirmware:
             # The drone's own slot counts as a zero displacement, as the self term in
             # O'Keeffe's (1/N) sum: otherwise the neighbour heard just before it would
             # be held through its slot and weigh double.
-            self._own_pulse(agent, self._position(), d, self.params)
+            self._own_pulse(agent, self._position(), self.kernel_drones, self.params)
         self._arm(agent)
 
     def _count_reslots(self, count: int) -> None:
@@ -256,7 +260,7 @@ class SwarmFirmware:
 
     def _send(self, agent: int, t: float) -> None:
         d = self.drones
-        theta = self._pulse_phase(agent, t, d)
+        theta = self._pulse_phase(agent, t, self.kernel_drones)
         x, y, z = self._position()[agent]
         payload = encode_pulse(agent, int(d.last_sender[agent]), float(theta), float(x), float(y), float(z),
                                self.payload_bytes)
@@ -273,8 +277,8 @@ class SwarmFirmware:
         pulse = decode_pulse(frame.payload)
         # The frame's length fixes its ramp + airtime, so a receiver can date the send exactly.
         n_rearm, reslots = self._receive(idx, float(self.env.now), frame.t_request, pulse.theta_rad, pulse.x_m,
-                                         pulse.y_m, pulse.sender, pulse.pred, self._position(), self.drones,
-                                         self.params, self.slots, self.rearm_buffer)
+                                         pulse.y_m, pulse.sender, pulse.pred, self._position(), self.kernel_drones,
+                                         self.params, self.kernel_slots, self.rearm_buffer)
         if reslots:
             self._count_reslots(reslots)
         for agent in self.rearm_buffer[:n_rearm].tolist():

@@ -137,10 +137,11 @@ def _pop(ht: NDArray[np.float64], hi: NDArray[np.int64], L: NDArray[np.int64]) -
 
 
 @jit
-def _arm(a: int, t: float, lp: Loop, d: Drones, p: Params, s: Slots) -> None:
+def _arm(a: int, t: float, ht: NDArray[np.float64], hi: NDArray[np.int64], L: NDArray[np.int64], d: Drones,
+         p: Params, s: Slots) -> None:
     """:func:`~cosim.firmware.kernels.arm` drone a at ``t``, its timer pushed onto the heap."""
     delay = arm(a, t, d, p, s)
-    push(lp.ht, lp.hi, lp.L, t + delay, TIMER, a, d.token[a])
+    push(ht, hi, L, t + delay, TIMER, a, d.token[a])
 
 
 @jit
@@ -203,7 +204,7 @@ def run(limit: float, t_wake: float, deaf_s: float, state: LoopState, F: NDArray
             if not fire(a, t, u, d, p, s):  # it re-slotted instead of sending
                 L[L_RESLOTS] += 1
                 L[L_REFILL] = 1
-                _arm(a, t, lp, d, p, s)
+                _arm(a, t, ht, hi, L, d, p, s)
                 continue
             # the pulse, as the receivers decode it (encode_pulse, decode_pulse)
             cand = empty if L[L_CULLED] == 0 else indices[indptr[a]:indptr[a + 1]]
@@ -215,7 +216,7 @@ def run(limit: float, t_wake: float, deaf_s: float, state: LoopState, F: NDArray
             push(ht, hi, L, t + deaf_s, END, g, 0)
             if L[L_COUNT_OWN] != 0 and swarm_from[a] <= t:
                 own_pulse(a, est, d, p)
-            _arm(a, t, lp, d, p, s)
+            _arm(a, t, ht, hi, L, d, p, s)
             continue
         # a frame ends (CompiledMedium._end, SwarmFirmware.on_frame)
         if p_loss > 0.0 and L[L_LOSS_CURSOR] == lp.loss.shape[0]:
@@ -250,5 +251,5 @@ def run(limit: float, t_wake: float, deaf_s: float, state: LoopState, F: NDArray
             L[L_RESLOTS] += reslots
             L[L_REFILL] = 1
         for j in range(n_rearm):
-            _arm(rearm[j], t, lp, d, p, s)
+            _arm(rearm[j], t, ht, hi, L, d, p, s)
     return DONE

@@ -101,13 +101,13 @@ class RadioLoop:
         self._wake_at, self._wake_token = math.inf, 0
         self.n_calls = 0
         self._run = firmware.loop_kernel
-        self._state = loop_state(self._lp, firmware.drones, firmware.params, firmware.slots)
+        self._state = loop_state(self._lp, firmware.kernel_drones, firmware.params, firmware.kernel_slots)
 
     def _replace(self, **arrays: np.ndarray) -> None:
         """Swap some of the loop's arrays (grown or refilled ones)."""
         self._lp = self._lp._replace(**arrays)
         fw = self._fw
-        self._state = loop_state(self._lp, fw.drones, fw.params, fw.slots)
+        self._state = loop_state(self._lp, fw.kernel_drones, fw.params, fw.kernel_slots)
 
     def push_timer(self, agent: int, token: int, t: float) -> None:
         """Arm ``agent``'s transmit timer for ``t`` (from a world event: start, join, set_frequency)."""
