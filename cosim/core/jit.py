@@ -30,6 +30,18 @@ def jit(fn: F) -> F:
     return cast(F, numba.njit(cache=True, nogil=True)(fn)) if numba is not None else fn
 
 
+COMPILES = numba is not None and not numba.config.DISABLE_JIT  # type: ignore[attr-defined]
+"""Whether :func:`jit` compiles (numba installed, ``NUMBA_DISABLE_JIT`` off): structrefs exist only then."""
+if COMPILES:
+    from numba.core import types as _types
+
+    class StructFields(_types.StructRef):
+        """Base of cosim's structref types: a NamedTuple's fields, typed as their values (literals unliteral)."""
+
+        def preprocess_fields(self, fields: Any) -> Any:
+            return tuple((name, _types.unliteral(typ)) for name, typ in fields)
+
+
 def kernel(fn: F, compiled: bool) -> F:
     """``fn`` compiled (as :func:`jit` made it) or, if not ``compiled``, its Python source (:func:`interpreted`)."""
     return fn if compiled else interpreted(fn)

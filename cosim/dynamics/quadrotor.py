@@ -33,7 +33,7 @@ from cosim.dynamics import PositionEstimate
 from cosim.dynamics.controller import Gains, TickMaps
 from cosim.dynamics.disturbances import Disturbances
 from cosim.dynamics.quadrotor_kernel import step
-from cosim.dynamics.quadrotor_state import Inputs, Params, Scratch, Swarm, sparse_rows
+from cosim.dynamics.quadrotor_state import Inputs, Params, Scratch, Swarm, params_struct, sparse_rows
 from cosim.dynamics.rigid_body import LAYOUT, Airframe, euler_zyx, level_with_yaw, plant_tick_matrix
 from cosim.dynamics.roles import Plan, make_plan
 from cosim.io.recorder import Variable
@@ -102,7 +102,8 @@ class QuadrotorDynamics:
         self._scratch = Scratch(np.zeros((n, 3, 3)), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)),
                                 np.zeros((n * (n - 1) // 2, 2), dtype=np.int64))
         self.params = self._params()
-        self._step = Bound(step, (self._swarm, self._inputs, self._scratch, self.params), self.compiled)
+        kernel_params = params_struct(self.params) if self.compiled else self.params
+        self._step = Bound(step, (self._swarm, self._inputs, self._scratch, kernel_params), self.compiled)
 
     # -- life cycle -------------------------------------------------------------------
 

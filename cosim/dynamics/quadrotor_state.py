@@ -4,11 +4,12 @@ and writes, by name (numba accepts named tuples as arguments; two arrays cannot 
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
+from cosim.core.jit import COMPILES, jit
 from cosim.core.state import BoolArray, FloatArray
 
 IntArray = NDArray[np.int64]
@@ -103,6 +104,32 @@ class Params(NamedTuple):
     downwash_gain: float
     downwash_dv: float
     cos_flip: float
+
+
+def params_struct(p: Params) -> Params:
+    """``p`` as a numba structref with the same fields (compiled: a kernel's call then counts one reference for
+    it, not one per array); ``p`` itself where numba does not compile."""
+    struct: Params = _params_struct(p) if COMPILES else p
+    return struct
+
+
+if COMPILES:
+    from numba.experimental import structref
+
+    from cosim.core.jit import StructFields
+
+    @structref.register
+    class _ParamsType(StructFields):
+        pass
+
+    class _Params(structref.StructRefProxy):
+        pass
+
+    structref.define_proxy(_Params, _ParamsType, list(Params._fields))
+
+    @jit
+    def _params_struct(p: Params) -> Any:
+        return _Params(*p)
 
 
 # Indices into the stacks of :func:`sparse_rows`: the fast-state maps, then the demand (thrust, torque) maps.

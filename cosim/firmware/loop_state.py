@@ -20,7 +20,7 @@ from collections.abc import Callable
 from types import SimpleNamespace
 from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
-from cosim.core.jit import AVAILABLE, jit
+from cosim.core.jit import COMPILES, jit
 from cosim.firmware.slotted import Slots
 from cosim.firmware.state import Drones
 
@@ -55,56 +55,50 @@ def _same(state: Any) -> Any:
 
 _pack = _namespace
 _STRUCTS: dict[type, Callable[[Any], Any]] = {Drones: _same, Slots: _same}
-if AVAILABLE:
-    import numba
+if COMPILES:
+    from numba.experimental import structref
 
-    if not numba.config.DISABLE_JIT:  # type: ignore[attr-defined]
-        from numba.core import types
-        from numba.experimental import structref
+    from cosim.core.jit import StructFields
 
-        class _Fields(types.StructRef):
-            def preprocess_fields(self, fields: Any) -> Any:
-                return tuple((name, types.unliteral(typ)) for name, typ in fields)
+    @structref.register
+    class _StateType(StructFields):
+        pass
 
-        @structref.register
-        class _StateType(_Fields):
-            pass
+    @structref.register
+    class _DronesType(StructFields):
+        pass
 
-        @structref.register
-        class _DronesType(_Fields):
-            pass
+    @structref.register
+    class _SlotsType(StructFields):
+        pass
 
-        @structref.register
-        class _SlotsType(_Fields):
-            pass
+    class _State(structref.StructRefProxy):
+        pass
 
-        class _State(structref.StructRefProxy):
-            pass
+    class _Drones(structref.StructRefProxy):
+        pass
 
-        class _Drones(structref.StructRefProxy):
-            pass
+    class _Slots(structref.StructRefProxy):
+        pass
 
-        class _Slots(structref.StructRefProxy):
-            pass
+    structref.define_proxy(_State, _StateType, list(FIELDS))
+    structref.define_proxy(_Drones, _DronesType, list(Drones._fields))
+    structref.define_proxy(_Slots, _SlotsType, list(Slots._fields))
 
-        structref.define_proxy(_State, _StateType, list(FIELDS))
-        structref.define_proxy(_Drones, _DronesType, list(Drones._fields))
-        structref.define_proxy(_Slots, _SlotsType, list(Slots._fields))
+    @jit
+    def _structref(loop: Loop, drones: Drones, params: Params, slots: Slots) -> Any:
+        return _State(loop, drones, params, slots)
 
-        @jit
-        def _structref(loop: Loop, drones: Drones, params: Params, slots: Slots) -> Any:
-            return _State(loop, drones, params, slots)
+    @jit
+    def _drones_struct(d: Drones) -> Any:
+        return _Drones(*d)
 
-        @jit
-        def _drones_struct(d: Drones) -> Any:
-            return _Drones(*d)
+    @jit
+    def _slots_struct(s: Slots) -> Any:
+        return _Slots(*s)
 
-        @jit
-        def _slots_struct(s: Slots) -> Any:
-            return _Slots(*s)
-
-        _pack = _structref
-        _STRUCTS = {Drones: _drones_struct, Slots: _slots_struct}
+    _pack = _structref
+    _STRUCTS = {Drones: _drones_struct, Slots: _slots_struct}
 
 
 def as_struct(state: T) -> T:
