@@ -42,6 +42,18 @@ if COMPILES:
             return tuple((name, _types.unliteral(typ)) for name, typ in fields)
 
 
+def internal(fn: F) -> F:
+    """:func:`jit` for a kernel called only from compiled code: no Python entry is built (its compile is shorter).
+
+    Only for kernels that no Python code calls, not even a caller's ``py_func`` (:func:`interpreted` replaces
+    them by their ``py_func``): called from Python, the compiled function crashes the process.
+    """
+    if numba is None:
+        return fn
+    wrappers_off: dict[str, Any] = {"no_cpython_wrapper": True, "no_cfunc_wrapper": True}  # options numba's stubs omit
+    return cast(F, numba.njit(cache=True, nogil=True, **wrappers_off)(fn))
+
+
 def kernel(fn: F, compiled: bool) -> F:
     """``fn`` compiled (as :func:`jit` made it) or, if not ``compiled``, its Python source (:func:`interpreted`)."""
     return fn if compiled else interpreted(fn)

@@ -14,7 +14,7 @@ import hashlib
 import types
 from typing import NamedTuple
 
-from cosim.core.jit import jit
+from cosim.core.jit import internal, jit
 from cosim.firmware import kernels, loop_kernels
 from cosim.firmware.rules import KINDS, Rule, RuleSet, source_sha256
 
@@ -62,4 +62,4 @@ def _rebind(kernel: Rule, tag: str, names: dict[str, Rule | None]) -> Rule:
     new = types.FunctionType(fn.__code__, scope, fn.__name__, fn.__defaults__, fn.__closure__)
     new.__qualname__ = f"{fn.__qualname__}__{tag}"
     new.__module__, new.__doc__ = fn.__module__, fn.__doc__
-    return jit(new)
+    return internal(new) if getattr(kernel, "targetoptions", {}).get("no_cpython_wrapper") else jit(new)

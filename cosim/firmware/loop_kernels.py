@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from cosim.core.jit import jit
+from cosim.core.jit import internal, jit
 from cosim.core.state import Status
 from cosim.firmware.kernels import arm, fire, own_pulse, pulse_phase, receive
 from cosim.firmware.payload import PHASE_LSB_RAD, phase_quantum
@@ -54,7 +54,7 @@ S_THETA, S_X, S_Y = 0, 1, 2
 S_INDEX, S_PRED = 0, 1
 _FLYING = int(Status.FLYING)
 _DELIVERED = int(Outcome.DELIVERED)
-_phase_quantum = jit(phase_quantum)  # the payload's own source, compiled
+_phase_quantum = internal(phase_quantum)  # the payload's own source, compiled
 
 
 class Loop(NamedTuple):
@@ -86,12 +86,12 @@ def as_float32(x: float) -> float:
     return float(np.float32(x))
 
 
-@jit
+@internal
 def _before(ht: NDArray[np.float64], hi: NDArray[np.int64], a: int, b: int) -> bool:
     return ht[a] < ht[b] or (ht[a] == ht[b] and hi[SEQ, a] < hi[SEQ, b])
 
 
-@jit
+@internal
 def _swap(ht: NDArray[np.float64], hi: NDArray[np.int64], a: int, b: int) -> None:
     ht[a], ht[b] = ht[b], ht[a]
     for r in range(4):
@@ -115,7 +115,7 @@ def push(ht: NDArray[np.float64], hi: NDArray[np.int64], L: NDArray[np.int64], t
         k = parent
 
 
-@jit
+@internal
 def _pop(ht: NDArray[np.float64], hi: NDArray[np.int64], L: NDArray[np.int64]) -> None:
     """Remove the earliest event."""
     size = L[L_SIZE] - 1
@@ -136,7 +136,7 @@ def _pop(ht: NDArray[np.float64], hi: NDArray[np.int64], L: NDArray[np.int64]) -
         k = child
 
 
-@jit
+@internal
 def _arm(a: int, t: float, ht: NDArray[np.float64], hi: NDArray[np.int64], L: NDArray[np.int64], d: Drones,
          p: Params, s: Slots) -> None:
     """:func:`~cosim.firmware.kernels.arm` drone a at ``t``, its timer pushed onto the heap."""

@@ -60,7 +60,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from cosim.core.jit import jit
+from cosim.core.jit import internal, jit
 from cosim.core.state import BoolArray, FloatArray
 
 NO_SENDER = 0xFFFF
@@ -181,7 +181,7 @@ def spread_move(gap_before: int, gap_after: int, alpha: float) -> int:
     return step if half > 0 else -step
 
 
-@jit
+@internal
 def _occupy(i: int, t: float, t_ref: float, s: Slots) -> None:
     """``s.occupied[k]``: someone drone i heard within its memory holds slot k (relative to ``t_ref``)."""
     occupied, heard, n_slots = s.occupied, s.heard, s.n_slots
@@ -194,7 +194,7 @@ def _occupy(i: int, t: float, t_ref: float, s: Slots) -> None:
             occupied[grid_slot(h, t_ref, grid, n_slots)] = True
 
 
-@jit
+@internal
 def _reslot(i: int, earliest: int, stay: bool, s: Slots) -> None:
     """Move drone i to a random slot free in ``s.occupied`` (or, if ``stay``, possibly its own, slot 0).
 
@@ -242,7 +242,7 @@ def fire(i: int, t: float, s: Slots) -> bool:
     return True
 
 
-@jit
+@internal
 def _acknowledge(i: int, pred: int, u: int, t: float, s: Slots) -> int:
     """The first pulse drone i hears after firing, ``u`` slots later, names ``pred``; 1 if i re-slotted."""
     n_slots = s.n_slots

@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from cosim.core.jit import jit
+from cosim.core.jit import internal, jit
 from cosim.core.state import Status
 from cosim.radio.outcomes import Outcome
 
@@ -82,7 +82,7 @@ def n_free(I: Int64Array) -> int:
     return int(I[N_FREE, I.shape[1] - 1])
 
 
-@jit
+@internal
 def _audible_row(pos: FloatArray, sender: int, range2: float, cand: Int64Array, row: Int8Array) -> None:
     """``row[r] = 1`` where ``(dx dx + dy dy) + dz dz <= range2`` (over ``cand`` only, if it is not empty)."""
     xs, ys, zs = pos[sender, 0], pos[sender, 1], pos[sender, 2]
@@ -98,7 +98,7 @@ def _audible_row(pos: FloatArray, sender: int, range2: float, cand: Int64Array, 
         row[r] = 1 if dx * dx + dy * dy + dz * dz <= range2 else 0
 
 
-@jit
+@internal
 def _merge(I: Int64Array, R: Int8Array, f: int, marks: Int8Array) -> None:
     """Marks of ``f`` = max(its marks, ``marks``), starting from ``marks`` if it has none yet."""
     row = R[1, f]
@@ -111,7 +111,7 @@ def _merge(I: Int64Array, R: Int8Array, f: int, marks: Int8Array) -> None:
         row[r] = max(row[r], marks[r])  # unconditional stores vectorise; a conditional one does not
 
 
-@jit
+@internal
 def _mark_busy(I: Int64Array, R: Int8Array, f: int, agent: int) -> None:
     """RECEIVER_BUSY at ``agent`` in the marks of ``f`` (BUSY outranks the only other mark, COLLIDED)."""
     if I[MARKED_ROW, f] == 0:
@@ -120,13 +120,13 @@ def _mark_busy(I: Int64Array, R: Int8Array, f: int, agent: int) -> None:
     R[1, f, agent] = _BUSY
 
 
-@jit
+@internal
 def together(F: FloatArray, f: int, g: int) -> bool:
     """Whether the frames in slots ``f`` and ``g`` are on air together (strict: touching ends do not overlap)."""
     return F[f, T_START] < F[g, T_END] and F[g, T_START] < F[f, T_END]
 
 
-@jit
+@internal
 def _take_slot(F: FloatArray, I: Int64Array, sender: int, now: float, deaf: float) -> int:
     """A free slot for a frame of ``sender`` sent now (its times set), or -1 if none is free."""
     cap = I.shape[1] - 1
@@ -140,7 +140,7 @@ def _take_slot(F: FloatArray, I: Int64Array, sender: int, now: float, deaf: floa
     return g
 
 
-@jit
+@internal
 def _go_on_air(F: FloatArray, I: Int64Array, R: Int8Array, g: int) -> None:
     """Mark the overlaps of slot ``g`` (its audible row set) with every frame still on air; put it on air."""
     cap = I.shape[1] - 1
