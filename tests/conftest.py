@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import subprocess
 import sys
 from collections.abc import Callable
@@ -13,6 +14,11 @@ import pytest
 
 from cosim.cli import main
 
+# The suite starts many Python processes (xdist and sweep workers, CLI runs, notebook kernels); with
+# bytecode writing off (PYTHONDONTWRITEBYTECODE, as some CI images set it) each would compile every module
+# it imports from source again: ~2.7 CPU-s for cosim's imports. They write the caches once and reuse them.
+os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+sys.dont_write_bytecode = False
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
 # run configs only: sweep specs and safety envelopes have their own formats and tests
