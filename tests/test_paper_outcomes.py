@@ -15,6 +15,7 @@ from cosim.analysis.outcomes import (
     markdown_likelihood,
     outcome_map,
     paper_likelihood,
+    updated_map,
     variant_label,
     wilson_interval,
 )
@@ -110,6 +111,22 @@ def test_paper_likelihood_multiplies_the_five_observations() -> None:
     np.testing.assert_allclose(paper_likelihood(two)["p_all_five"], 0.75 * 0.25)
     assert (paper_likelihood(two)["n_variants"] == 2).all()
     assert "| made_up: base (2 of 5) | <= 0.1875 |" in markdown_likelihood(two)
+
+
+def test_updated_map_replaces_the_rows_of_the_sweeps_it_is_given() -> None:
+    """A sweep's fresh rows take its committed rows' places; other sweeps' rows stay; new sweeps follow."""
+    old = pd.concat([outcome_map(label_runs(_table(), "a")), outcome_map(label_runs(_table(), "b"))])
+    fresh_b = outcome_map(label_runs(_table((0.1,)), "b")).assign(n=99)  # b now has one cell: its second goes
+    fresh_c = outcome_map(label_runs(_table((0.1,)), "c"))
+    new = updated_map(old, pd.concat([fresh_c, fresh_b]))
+    assert list(dict.fromkeys(zip(new["sweep"], new["cell"]))) == [
+        ("a", "base"), ("a", "loss_probability=0.3"), ("b", "base"), ("c", "base")]
+    pd.testing.assert_frame_equal(new.iloc[:10].reset_index(drop=True), old.iloc[:10].reset_index(drop=True))
+    assert (new.loc[new["sweep"] == "b", "n"] == 99).all() and len(new) == 20
+    assert list(new["variant"].iloc[10:15]) == list(fresh_b["variant"])
+    pd.testing.assert_frame_equal(updated_map(old, old.iloc[:0]), old.reset_index(drop=True), check_dtype=False)
+    with pytest.raises(ValueError, match="repeat a key"):
+        updated_map(old, pd.concat([fresh_c, fresh_c]))
 
 
 def test_a_placement_run_read_as_estimate_bias_is_back_on_its_spots(run: RunFn) -> None:

@@ -105,6 +105,31 @@ def outcome_map(runs: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def updated_map(committed: pd.DataFrame, fresh: pd.DataFrame) -> pd.DataFrame:
+    """The ``committed`` outcome map with every sweep in ``fresh`` taken from ``fresh``.
+
+    Rows are keyed by (sweep, cell, variant). A committed row of a sweep that
+    ``fresh`` has is replaced in place by its fresh row, or dropped if ``fresh``
+    lacks its key; rows of other sweeps are kept; fresh rows new to the map
+    follow, in their order.
+    """
+    keys = ["sweep", "cell", "variant"]
+    if fresh.duplicated(keys).any():
+        raise ValueError(f"fresh rows repeat a key: {fresh.loc[fresh.duplicated(keys), keys].to_dict('records')}")
+    by_key = {tuple(k): i for i, k in enumerate(fresh[keys].itertuples(index=False))}
+    present, used = set(fresh["sweep"]), set()
+    rows = []
+    for record in committed.to_dict("records"):
+        key = tuple(record[k] for k in keys)
+        if record["sweep"] not in present:
+            rows.append(record)
+        elif key in by_key:
+            rows.append(fresh.iloc[by_key[key]].to_dict())
+            used.add(key)
+    rows += [fresh.iloc[i].to_dict() for key, i in by_key.items() if key not in used]
+    return pd.DataFrame(rows, columns=fresh.columns if len(fresh.columns) else committed.columns)
+
+
 def where(sweep: str, cell: str) -> str:
     """Short name of a cell: the sweep's name after ``paper_outcomes_`` (``iid`` for none), the cell's first key."""
     return f"{sweep.removeprefix('paper_outcomes').strip('_') or 'iid'}: {cell.split(', ')[0]}"
