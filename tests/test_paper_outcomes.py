@@ -10,6 +10,7 @@ import pytest
 from scipy.optimize import brentq
 
 from cosim.analysis.outcomes import (
+    OUTCOMES,
     label_runs,
     markdown,
     markdown_likelihood,
@@ -90,6 +91,20 @@ def test_outcome_map_counts_each_cell_and_variant() -> None:
     assert ma["where"] == "made_up: base"
 
 
+def test_a_run_without_a_formation_counts_as_crashed() -> None:
+    """formation_final is missing when fewer than four drones fly at the landing: a fifth outcome, not lost."""
+    made_up = _table((0.1,))
+    made_up.loc[[0, 1], "formation_final"] = [None, math.nan]  # two of no smoothing's four runs
+    none = outcome_map(label_runs(made_up, "made_up")).iloc[0]
+    assert (none["n"], none["p_crashed"], none["p_quincunx"]) == (4, 0.5, 0.25)
+    assert (none["lo_crashed"], none["hi_crashed"]) == pytest.approx(wilson_interval(2, 4))
+    assert none[[f"p_{o}" for o in OUTCOMES]].sum() == 1.0
+    assert "| 0.50 [0.15, 0.85] |" in markdown(outcome_map(label_runs(made_up, "made_up")))
+    made_up.loc[2, "formation_final"] = "square"
+    with pytest.raises(ValueError, match="'square'"):
+        outcome_map(label_runs(made_up, "made_up"))
+
+
 def test_cells_are_named_against_the_sweeps_base_config() -> None:
     """A sweep that never runs its base's value names every cell by its change (the first point is no base)."""
     base = load_config(CONFIGS / "n5_quincunx.toml").config  # radio.loss_probability = 0.1
@@ -144,7 +159,7 @@ def test_the_docs_table_is_the_committed_full_grid() -> None:
     """docs/paper_outcomes.md shows the committed map (every cell >= 50 seeds), as the notebook prints it."""
     table = pd.read_csv(COMMITTED_MAP)
     assert (table["n"] >= 50).all()
-    shares = table[[f"p_{f}" for f in ("pentagon", "quincunx", "ring", "other")]].sum(axis=1)
+    shares = table[[f"p_{o}" for o in OUTCOMES]].sum(axis=1)
     np.testing.assert_allclose(shares, 1.0, atol=1e-9)
     docs = (ROOT / "docs" / "paper_outcomes.md").read_text()
     for line in [*markdown(table).splitlines(), *markdown_likelihood(table).splitlines()]:

@@ -26,6 +26,9 @@ VARIANTS = ("none", "EMA 0.8", "EMA 0.2", "MA 10", "MA 20")
 # The paper's single flight per condition: no smoothing stayed in the quincunx, every smoothing formed the pentagon
 PAPER = {"none": Formation.QUINCUNX, "EMA 0.8": Formation.PENTAGON, "EMA 0.2": Formation.PENTAGON,
          "MA 10": Formation.PENTAGON, "MA 20": Formation.PENTAGON}
+# A run's outcome: its formation when the landing starts, or crashed (fewer than four drones still
+# flying then, so summarize() classifies no formation: formation_final is missing)
+OUTCOMES = (*(f.value for f in Formation), "crashed")
 Z_95 = 1.959963984540054
 
 
@@ -80,7 +83,7 @@ def _cell_label(values: dict[str, object], reference: Mapping[str, object]) -> s
 def outcome_map(runs: pd.DataFrame) -> pd.DataFrame:
     """Outcome probabilities per (sweep, cell, variant), with 95 % Wilson intervals.
 
-    Columns: ``n``; for each formation ``p_<name>``, ``lo_<name>``, ``hi_<name>``;
+    Columns: ``n``; for each outcome of :data:`OUTCOMES` ``p_<name>``, ``lo_<name>``, ``hi_<name>``;
     ``where`` (:func:`where`); ``left_quincunx`` (pentagon or ring, i.e. the centre drone went out) with its
     interval; ``pentagon_time_median_s`` over the runs that end in the pentagon;
     ``am_std_median_m`` and ``am_gm_median`` (the AM distance's fluctuation and
@@ -90,11 +93,14 @@ def outcome_map(runs: pd.DataFrame) -> pd.DataFrame:
     keys = ["sweep", "cell", "variant"]
     rows = []
     for key, group in runs.groupby(keys, sort=False):
-        final = group["formation_final"].astype(str)
+        final = group["formation_final"].fillna("").astype(str).replace("", "crashed")
+        unknown = sorted(set(final) - set(OUTCOMES))
+        if unknown:
+            raise ValueError(f"{key}: formation_final {unknown} is none of {OUTCOMES}")
         n = len(group)
         row: dict[str, object] = dict(zip(keys, key, strict=True)) | {"where": where(*key[:2]), "n": n}
-        for formation in Formation:
-            row.update(_share(f"{formation.value}", int((final == formation.value).sum()), n))
+        for outcome in OUTCOMES:
+            row.update(_share(outcome, int((final == outcome).sum()), n))
         row.update(_share("left_quincunx", int(final.isin([Formation.PENTAGON, Formation.RING]).sum()), n))
         times = group.loc[final == Formation.PENTAGON.value, "pentagon_time_s"]
         row["pentagon_time_median_s"] = float(times.median()) if len(times) else math.nan
@@ -137,7 +143,7 @@ def where(sweep: str, cell: str) -> str:
 
 def markdown(table: pd.DataFrame) -> str:
     """The outcome map as the Markdown table of docs/paper_outcomes.md, one row per cell and variant."""
-    shares = ("pentagon", "quincunx", "ring", "other", "left_quincunx")
+    shares = (*OUTCOMES, "left_quincunx")
     lines = ["| cell | variant | n | " + " | ".join(s.replace("_", " ") for s in shares)
              + " | pentagon from (median s) | AM std (median mm) | AM/GM | sync (median s) |",
              "|---" * (len(shares) + 7) + "|"]
