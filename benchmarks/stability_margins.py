@@ -152,7 +152,8 @@ def run(name: str, seed: int, overrides: list[str], t0: float) -> dict[str, Any]
     counter.f_max = world.dynamics.airframe.f_max
     world.dynamics.step = _observer(world, t0, t1, stats, counter)  # type: ignore[method-assign]
     dyn = world.dynamics
-    dyn._step = Bound(quadrotor_kernel.step, dyn._step.args, compiled=False)  # the step as plain Python
+    # the step as plain Python, with the plain Params (the compiled step's structref has no Python fields)
+    dyn._step = Bound(quadrotor_kernel.step, (*dyn._step.args[:3], dyn.params), compiled=False)
     ticks_source = interpreted(quadrotor_kernel._advance_ticks).__globals__  # what its motor_commands names
     ticks_source["motor_commands"] = counter
     try:
