@@ -246,9 +246,11 @@ def _raise(exc: BaseException) -> Any:
 
 
 def _nan_at_60_s(self: Any, until_s: float) -> None:
-    self.env.run(until=60.0)
-    self.state.velocity[2, 0] = np.nan
-    self.env.run(until=until_s)
+    if self.env.now < 60.0:  # the first slice
+        self.env.run(until=60.0)
+        self.state.velocity[2, 0] = np.nan
+    if until_s > self.env.now:  # the slices after it, once they pass 60 s
+        self.env.run(until=until_s)
 
 
 FAILURES = {

@@ -3,7 +3,7 @@
 Outside :func:`deferring` nothing is being written, so a signal ends the
 process at once with one ``error:`` line (exit 130 for SIGINT, 143 for
 SIGTERM). Inside it, the handler only records the signal, and the work polls
-:func:`check` at safe points (the runner between kernel events and before a
+:func:`check` at safe points (the runner between slices of the run and before a
 result is marked complete), which raises :class:`Interrupted` from ordinary
 code, never from the handler, so that no clean-up (an h5py weakref callback)
 can swallow it. Handlers exist only between :func:`install` and
@@ -76,8 +76,8 @@ def pending() -> int | None:
     return _State.pending
 
 
-def check(_t: float = 0.0) -> None:
-    """Raise :class:`Interrupted` if a signal was recorded (a safe point; ``_t`` fits ``call_every``)."""
+def check() -> None:
+    """Raise :class:`Interrupted` if a signal was recorded (a safe point)."""
     if _State.pending is not None:
         signum, _State.pending = _State.pending, None
         raise Interrupted(signum)

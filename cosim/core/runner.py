@@ -5,9 +5,9 @@ The result is written as ``<out>/<name>.h5.part`` and renamed to
 by a run that fails or is interrupted (with ``force``, the old file is
 replaced atomically at the very end). From the moment a file exists until the
 run has finished, SIGINT and SIGTERM are only recorded
-(:mod:`cosim.core.interrupt`) and acted on at safe points: every
-:data:`CHECK_PERIOD_S` of simulated time and just before the file is marked
-complete.
+(:mod:`cosim.core.interrupt`) and acted on at safe points: between slices
+of the run of about :data:`SLICE_WALL_S` of wall time each, and just before
+the file is marked complete.
 """
 
 from __future__ import annotations
@@ -44,8 +44,12 @@ class OutputError(Exception):
     """The output location cannot take the result (exists, not writable, disk full)."""
 
 
-CHECK_PERIOD_S = 0.05
-"""Simulated time between two looks at a recorded signal (the sample period at the default 20 Hz)."""
+SLICE_WALL_S = 0.05
+"""Wall time the run aims to spend between two looks at a recorded signal (and two progress updates)."""
+FIRST_SLICE_S = 0.05
+"""Simulated time of the first slice; later ones are scaled towards :data:`SLICE_WALL_S` of wall time."""
+MIN_SLICE_S = 1e-3
+"""The shortest slice, simulated s (a slow model still advances, and a look costs one SimPy event)."""
 
 
 @dataclass(frozen=True)
@@ -145,12 +149,10 @@ def _record(loaded: LoadedConfig, model: RunModel, final: Path, entropy: int, wa
             recorder.write_provenance(provenance.collect(
                 loaded.text, str(loaded.path), cfg.model_dump_json(), entropy, list(argv), git_state))
             model.attach_recorder(recorder)
-            model.call_every(CHECK_PERIOD_S, interrupt.check)
             if observe is not None:
                 observe(model, recorder)
-            with _progress_bar(model, cfg.duration_s, notice), watch_compiles(notice.started, notice.finished):
-                model.run(cfg.duration_s)
-            interrupt.check()
+            with _progress_bar(cfg.duration_s, notice) as show, watch_compiles(notice.started, notice.finished):
+                run_in_slices(model, cfg.duration_s, show)
             wall = time.perf_counter() - wall0
             # what the run settled (e.g. which radio path ran), rewritten over its value at the start
             settled = model.final_attrs() if hasattr(model, "final_attrs") else {}
@@ -161,6 +163,27 @@ def _record(loaded: LoadedConfig, model: RunModel, final: Path, entropy: int, wa
         raise OutputError(f"writing the result failed ({_reason(exc)}); {kept}") from None
     collided = int(recorder.outcome_totals()[Outcome.COLLIDED])
     return RunReport("complete", str(path), str(entropy), cfg.duration_s, wall, model.n_frames, collided)
+
+
+def run_in_slices(model: RunModel, until_s: float, after: Callable[[float], None]) -> None:
+    """``model.run(until_s)`` in slices; after each, :func:`interrupt.check` and ``after(t)``.
+
+    Slices are sized to about :data:`SLICE_WALL_S` of wall time (halved or
+    doubled at most per slice). The results do not depend on where the slices
+    end: between them no model code runs, and SimPy keeps the order of the
+    events it holds, so a slice boundary only pauses the clock.
+    """
+    t, span = model.now, FIRST_SLICE_S
+    while True:
+        t = min(t + span, until_s)
+        wall0 = time.perf_counter()
+        model.run(t)
+        interrupt.check()
+        after(t)
+        if t >= until_s:
+            return
+        ratio = SLICE_WALL_S / max(time.perf_counter() - wall0, 1e-9)
+        span = max(span * min(2.0, max(0.5, ratio)), MIN_SLICE_S)
 
 
 def _reason(exc: OSError) -> str:
@@ -231,19 +254,22 @@ class _CompileNotice:
 
 
 @contextmanager
-def _progress_bar(model: RunModel, duration_s: float, notice: _CompileNotice) -> Iterator[None]:
-    """Sim-seconds progress on stderr, shown only when ``notice.shown`` (stderr a terminal, not quiet)."""
+def _progress_bar(duration_s: float, notice: _CompileNotice) -> Iterator[Callable[[float], None]]:
+    """Sim-seconds progress on stderr, shown only when ``notice.shown`` (stderr a terminal, not quiet).
+
+    Yields ``show(t)``, which moves the bar to simulated time ``t``.
+    """
     bar = tqdm(total=round(duration_s, 3), unit="sim-s", disable=not notice.shown, leave=False)
     if not bar.disable and duration_s > 0:
         notice.bar = bar
 
-        def tick(t: float) -> None:
+    def show(t: float) -> None:
+        if notice.bar is not None:
             bar.n = round(min(t, duration_s), 3)
             bar.refresh()
 
-        model.call_every(max(duration_s / 200, 0.05), tick)
     try:
-        yield
+        yield show
     finally:
         bar.close()
         notice.bar = None

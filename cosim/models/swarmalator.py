@@ -104,7 +104,8 @@ class SwarmalatorModel:
         self._omega = TWO_PI * self.frequency_hz
         self._nd = p.n * p.dims
         self._period_s = 1.0 / cfg.record.sample_rate_hz
-        self._horizon_s = 0.0
+        # segments end at the configured duration, however the run is sliced (cosim.core.runner.run_in_slices)
+        self._horizon_s = cfg.duration_s
         self._dense: Callable[[float], FloatArray] | None = None
         self._t_start = self._t_end = 0.0
         self._y_end: FloatArray = np.concatenate((x0.ravel(), theta0))
@@ -202,7 +203,6 @@ class SwarmalatorModel:
 
     def run(self, until_s: float) -> None:
         """Advance to ``until_s`` (see :func:`cosim.core.kernel.run_until`)."""
-        self._horizon_s = max(self._horizon_s, until_s)
         run_until(self.env, until_s)
 
     @property
