@@ -54,8 +54,8 @@ def fill(world: World, parts: Sequence[Any], t: float, row: Mapping[str, np.ndar
     np.copyto(row["position"], s.position)
     np.copyto(row["velocity"], s.velocity)
     np.copyto(row["setpoint"], world.command)
-    np.copyto(row["phase"], world.firmware.theta(t))
-    np.copyto(row["hidden_phase"], world.firmware.psi(t))
+    world.firmware.theta(t, out=row["phase"])
+    world.firmware.psi(t, out=row["hidden_phase"])
     np.copyto(row["status"], s.status)
     for part in parts:
         for name, values in part.record().items():

@@ -47,7 +47,7 @@ from cosim.core.rng import stream
 from cosim.core.state import FloatArray, Status, SwarmState
 from cosim.firmware import bound, kernels, rules
 from cosim.firmware.command import FlightCommand
-from cosim.firmware.coupling import TWO_PI, wrap_phase
+from cosim.firmware.coupling import TWO_PI, phase_at
 from cosim.firmware.loop_state import as_struct
 from cosim.firmware.payload import PULSE_BYTES, decode_pulse, encode_pulse
 from cosim.firmware.slotted import NO_SENDER, SlottedDesync, empty_slots
@@ -206,17 +206,17 @@ class SwarmFirmware:
 
     # -- phases and commands -----------------------------------------------------
 
-    def theta(self, t: float) -> FloatArray:
-        """Primary phases at time ``t``, shape (n,), rad in [0, 2 pi)."""
+    def theta(self, t: float, out: FloatArray | None = None) -> FloatArray:
+        """Primary phases at time ``t``, shape (n,), rad in [0, 2 pi) (written into ``out`` if given)."""
         d = self.drones
-        return wrap_phase(d.theta0 + d.omega * (t - d.theta_t))
+        return phase_at(d.theta0, d.omega, d.theta_t, t, np.empty_like(d.theta0) if out is None else out)
 
-    def psi(self, t: float) -> FloatArray:
-        """Phases that time the transmissions at ``t``, shape (n,), rad in [0, 2 pi)."""
+    def psi(self, t: float, out: FloatArray | None = None) -> FloatArray:
+        """Phases that time the transmissions at ``t``, shape (n,), rad in [0, 2 pi) (into ``out`` if given)."""
         if self.cfg.firmware.tx_schedule == TxSchedule.PRIMARY_PHASE:
-            return self.theta(t)
+            return self.theta(t, out)
         d = self.drones
-        return wrap_phase(d.psi0 + TWO_PI / d.tx_period * (t - d.psi_t))
+        return phase_at(d.psi0, TWO_PI / d.tx_period, d.psi_t, t, np.empty_like(d.psi0) if out is None else out)
 
     def command(self, t: float) -> FloatArray:
         """Velocity command of every drone at ``t``, shape (n, 3), m/s (see :class:`FlightCommand`)."""

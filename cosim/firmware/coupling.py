@@ -20,9 +20,20 @@ from cosim.core.state import FloatArray
 TWO_PI = 2.0 * np.pi
 
 
-def wrap_phase(theta: FloatArray) -> FloatArray:
-    """Phase wrapped to [0, 2 pi)."""
-    return np.mod(theta, TWO_PI)
+def wrap_phase(theta: FloatArray, out: FloatArray | None = None) -> FloatArray:
+    """Phase wrapped to [0, 2 pi) (into ``out`` if given)."""
+    return np.mod(theta, TWO_PI, out=out)
+
+
+def phase_at(phase0: FloatArray, rate: FloatArray, t_ref: FloatArray, t: float, out: FloatArray) -> FloatArray:
+    """``phase0 + rate (t - t_ref)`` wrapped to [0, 2 pi), written into ``out`` (all shape (n,), rad, rad/s, s).
+
+    In place: a sample at N = 5 spent more time allocating the temporaries than computing them.
+    """
+    np.subtract(t, t_ref, out=out)
+    np.multiply(rate, out, out=out)
+    np.add(phase0, out, out=out)
+    return wrap_phase(out, out=out)
 
 
 @jit

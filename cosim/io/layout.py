@@ -22,7 +22,7 @@ from typing import Any
 
 import h5py
 import numpy as np
-from h5py import h5d, h5o, h5s
+from h5py import h5a, h5d, h5o, h5s, h5t
 from numpy.typing import NDArray
 
 from cosim.radio.outcomes import Outcome
@@ -153,12 +153,24 @@ def text_checksum(values: Any) -> int:
 
 
 def seal_text(f: h5py.File) -> None:
-    """Write :data:`TEXT_CHECKSUM_ATTR` on every string dataset of ``f`` (once its text is final)."""
+    """Write :data:`TEXT_CHECKSUM_ATTR` on every string dataset of ``f`` (once its text is final).
+
+    Through the low-level API: h5py's objects cost ~1 ms per dataset, half of a short run's finish.
+    """
+    key = TEXT_CHECKSUM_ATTR.encode()
+
     def visit(name: bytes, info: h5o.ObjInfo) -> None:
-        if info.type == h5o.TYPE_DATASET:
-            dset = f[name.decode()]
-            if h5py.check_string_dtype(dset.dtype) is not None:
-                dset.attrs[TEXT_CHECKSUM_ATTR] = np.int64(text_checksum(dset[()]))
+        if info.type != h5o.TYPE_DATASET:
+            return
+        dset = h5d.open(f.id, name)
+        if dset.get_type().get_class() != h5t.STRING:
+            return
+        values = np.empty(dset.get_space().shape, dtype=STR)
+        if values.size:
+            dset.read(h5s.ALL, h5s.ALL, values, mtype=h5t.py_create(STR))
+        if h5a.exists(dset, key):
+            h5a.delete(dset, key)
+        h5a.create(dset, key, h5t.STD_I64LE, h5s.create(h5s.SCALAR)).write(np.array(text_checksum(values), "<i8"))
 
     h5o.visit(f.id, visit, info=True)
 
