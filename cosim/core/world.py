@@ -270,7 +270,9 @@ class World:
     # -- running --------------------------------------------------------------------------
 
     def run(self, until_s: float) -> None:
-        """Advance the kernel to ``until_s`` (see :func:`cosim.core.kernel.run_until`)."""
+        """Advance the kernel to ``until_s`` (see :func:`cosim.core.kernel.run_until`); every ended frame is reported."""
         if not self._loop_decided:
             self._decide_loop()
         run_until(self.env, until_s)
+        if self.radio_loop is not None:
+            self.radio_loop.flush()

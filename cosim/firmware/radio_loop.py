@@ -132,7 +132,7 @@ class RadioLoop:
             self._schedule_wake(float(self._lp.ht[0]))
 
     def _advance(self, limit: float, now: float) -> None:
-        """Handle every radio event before ``limit`` (and those at ``now``), then report the frames."""
+        """Handle every radio event before ``limit`` (and those at ``now``); ended frames wait for :meth:`flush`."""
         L, medium, fw = self._L, self._medium, self._fw
         L[lk.L_STALE] = medium.rebuild_pending()  # if so, the kernel asks for the table at its next transmit
         sent = L[lk.L_N_FRAMES]
@@ -145,7 +145,6 @@ class RadioLoop:
             if status == lk.DONE:
                 break
             self._provide(status)
-        self._flush()
         medium.count_ended_elsewhere(int(L[lk.L_N_FRAMES]), int(L[lk.L_N_ENDED]))
         if fw.slotted is not None:
             fw.slotted.n_reslots += int(L[lk.L_RESLOTS])
@@ -155,7 +154,7 @@ class RadioLoop:
     def _provide(self, status: int) -> None:
         """What :func:`loop_kernels.run` asked for before it can go on."""
         if status == lk.BLOCK_FULL:
-            self._flush()
+            self.flush()
         elif status == lk.NEED_LOSS:
             self._replace(loss=self._medium.loss_rows())
             self._L[lk.L_LOSS_CURSOR] = 0
@@ -186,8 +185,12 @@ class RadioLoop:
         hi[:, :self._lp.hi.shape[1]] = self._lp.hi
         self._replace(ht=_grown(self._lp.ht, cap), hi=hi)
 
-    def _flush(self) -> None:
-        """Hand the frames ended since the last flush to the medium's block listeners."""
+    def flush(self) -> None:
+        """Hand the frames ended since the last flush to the medium's block listeners.
+
+        Called when the block is full and at the end of every :meth:`cosim.core.world.World.run`: the only
+        block listener is the recorder, which needs every frame by the end of a run, not at each wake-up.
+        """
         k = int(self._L[lk.L_BLOCK_K])
         if k == 0:
             return
