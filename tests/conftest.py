@@ -9,6 +9,7 @@ import subprocess
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -78,6 +79,26 @@ def run_cli(config: Path, out: Path, *sets: str, seed: int | None = None, durati
     if capsys is not None:
         return Path(json.loads(capsys.readouterr().out)["output"])
     return out / f"{_name_of(config, sets)}.h5"
+
+
+def poke_at(at_s: float, poke: Callable[[Any], None]) -> Callable[[Any, float], None]:
+    """A replacement for ``World.run`` that stops at ``at_s`` once, calls ``poke(world)``, and goes on.
+
+    The runner advances in slices (cosim.core.runner.run_in_slices); this stops inside the slice
+    that reaches ``at_s``, as a fault at that time would.
+    """
+    from cosim.core.world import World
+
+    real = World.run
+
+    def run(self: Any, until_s: float) -> None:
+        if self.now < at_s <= until_s:
+            real(self, at_s)
+            poke(self)
+        if until_s > self.now or until_s == 0.0:
+            real(self, until_s)
+
+    return run
 
 
 def _name_of(config: Path, sets: tuple[str, ...]) -> str:

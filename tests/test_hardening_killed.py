@@ -29,7 +29,7 @@ import cosim.core.world
 from cosim.cli import ExitCode, main
 from cosim.core.interrupt import Interrupted
 from cosim.io.results import check_result, read_attrs
-from tests.conftest import CONFIGS, run_cli
+from tests.conftest import CONFIGS, poke_at, run_cli
 
 N5 = CONFIGS / "n5_quincunx.toml"
 SMOKE = CONFIGS / "smoke.toml"
@@ -245,18 +245,14 @@ def _raise(exc: BaseException) -> Any:
     return run
 
 
-def _nan_at_60_s(self: Any, until_s: float) -> None:
-    if self.env.now < 60.0:  # the first slice
-        self.env.run(until=60.0)
-        self.state.velocity[2, 0] = np.nan
-    if until_s > self.env.now:  # the slices after it, once they pass 60 s
-        self.env.run(until=until_s)
+def _nan(world: Any) -> None:
+    world.state.velocity[2, 0] = np.nan
 
 
 FAILURES = {
     "exception": (_raise(RuntimeError("boom")), ExitCode.RUN_FAILED, "failed",
                   "error: simulation failed: RuntimeError: boom"),
-    "nan": (_nan_at_60_s, ExitCode.RUN_FAILED, "failed", "error: simulation stopped: t = 60"),
+    "nan": (poke_at(60.0, _nan), ExitCode.RUN_FAILED, "failed", "error: simulation stopped: t = 60"),
     "ctrl-c": (_raise(KeyboardInterrupt()), ExitCode.INTERRUPTED, "interrupted",
                "error: interrupted; the partial result is kept as "),
     "sigterm": (_raise(Interrupted(signal.SIGTERM)), ExitCode.TERMINATED, "interrupted",
@@ -285,7 +281,7 @@ def test_failing_forced_run_keeps_the_old_result_and_a_readable_part(
 def test_nan_message_names_drone_quantity_and_time(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                                    monkeypatch: pytest.MonkeyPatch) -> None:
     """A NaN in drone cf3's velocity at 60 s stops the run: exit 1, the message names all three."""
-    monkeypatch.setattr(cosim.core.world.World, "run", _nan_at_60_s)
+    monkeypatch.setattr(cosim.core.world.World, "run", poke_at(60.0, _nan))
     rc = main(["run", str(N5), "--out", str(tmp_path), "--quiet", "--duration", "100"])
     err = capsys.readouterr().err
     assert rc == ExitCode.RUN_FAILED == 1

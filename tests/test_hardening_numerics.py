@@ -19,7 +19,7 @@ import cosim.core.world
 from cosim.cli import ExitCode, main
 from cosim.core.state import Status
 from cosim.io.results import open_dataset, open_radio
-from tests.conftest import CONFIGS
+from tests.conftest import CONFIGS, poke_at
 
 N5 = CONFIGS / "n5_quincunx.toml"
 FLOATS = ("position", "velocity", "setpoint", "phase", "hidden_phase")
@@ -144,11 +144,9 @@ def test_rates_at_their_config_bounds(tmp_path: Path, capsys: pytest.CaptureFixt
 
 
 def _poison(quantity: str, agent: int, value: float) -> Any:
-    def poisoned_run(self: cosim.core.world.World, until_s: float) -> None:
-        self.env.run(until=2.0)
-        getattr(self.state, quantity)[agent, 2] = value
-        self.env.run(until=until_s)
-    return poisoned_run
+    def poison(world: cosim.core.world.World) -> None:
+        getattr(world.state, quantity)[agent, 2] = value
+    return poke_at(2.0, poison)
 
 
 @pytest.mark.parametrize(("quantity", "agent", "value"), [
