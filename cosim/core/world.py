@@ -270,7 +270,7 @@ class World:
     # -- running --------------------------------------------------------------------------
 
     def run(self, until_s: float) -> None:
-        """Advance the kernel to ``until_s`` (see :func:`cosim.core.kernel.run_until`); every ended frame is reported."""
+        """Advance the kernel to ``until_s`` (:func:`cosim.core.kernel.run_until`); all ended frames are reported."""
         if not self._loop_decided:
             self._decide_loop()
         run_until(self.env, until_s)
