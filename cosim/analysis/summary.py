@@ -20,8 +20,6 @@ from cosim.analysis.metrics import (
     slot_uniformity,
 )
 from cosim.analysis.windows import FIDELITY_COUNTS, OUTCOME_COUNTS
-from cosim.config.models import SimConfig
-from cosim.core.scenario import formation_positions
 from cosim.core.state import Status
 from cosim.io.results import open_dataset, open_radio, read_attrs, read_provenance
 
@@ -75,6 +73,10 @@ def formation_as_estimate_bias(path: str | Path) -> dict[str, Any]:
     ``distance_am_std_m`` and ``distance_am_gm_ratio`` of those positions, as
     :func:`summarize` does for the run itself.
     """
+    # imported here: the scenario loads numba, ~1.5 CPU-s that `cosim summary` does not need
+    from cosim.config.models import SimConfig
+    from cosim.core.scenario import formation_positions
+
     attrs, ds = read_attrs(path), open_dataset(path)
     cfg = SimConfig.model_validate_json(read_provenance(path)["config_resolved_json"])
     spots = formation_positions(cfg.formation.model_copy(update={"placement_error_m": 0.0}), np.random.default_rng(0))
