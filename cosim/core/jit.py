@@ -34,6 +34,14 @@ COMPILES = numba is not None and not numba.config.DISABLE_JIT  # type: ignore[at
 """Whether :func:`jit` compiles (numba installed, ``NUMBA_DISABLE_JIT`` off): structrefs exist only then."""
 if COMPILES:
     from numba.core import types as _types
+    from numba.core.registry import CPUDispatcher
+
+    class _Unliteral(CPUDispatcher):
+        """A dispatcher that types a call with its arguments' plain types (:func:`unliteral`)."""
+
+        def get_call_template(self, args: Any, kws: Any) -> Any:
+            plain = tuple(_types.unliteral(a) for a in args)
+            return super().get_call_template(plain, {k: _types.unliteral(v) for k, v in kws.items()})
 
     class StructFields(_types.StructRef):
         """Base of cosim's structref types: a NamedTuple's fields, typed as their values (literals unliteral)."""
@@ -52,6 +60,19 @@ def internal(fn: F) -> F:
         return fn
     wrappers_off: dict[str, Any] = {"no_cpython_wrapper": True, "no_cfunc_wrapper": True}  # options numba's stubs omit
     return cast(F, numba.njit(cache=True, nogil=True, **wrappers_off)(fn))
+
+
+def unliteral(fn: F) -> F:
+    """Compile the jitted ``fn`` once per plain argument types: a constant argument does not specialise it.
+
+    numba types a constant at a call site (``push(..., END, g, 0)``, ``_reslot(i, 1, False, s)``)
+    as a literal and compiles the callee again for each literal; a kernel decorated with this
+    compiles for the plain type (``int64``, ``bool``) and serves every constant from that one
+    compilation. For helpers whose code does not depend on the constant's value.
+    """
+    if COMPILES and not isinstance(fn, _Unliteral):
+        cast(Any, fn).__class__ = _Unliteral  # a CPUDispatcher subclass that only changes how a call is typed
+    return fn
 
 
 def kernel(fn: F, compiled: bool) -> F:

@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from cosim.core.jit import internal, jit
+from cosim.core.jit import internal, jit, unliteral
 from cosim.core.state import Status
 from cosim.firmware.kernels import arm, fire, own_pulse, pulse_phase, receive
 from cosim.firmware.payload import PHASE_LSB_RAD, phase_quantum
@@ -86,11 +86,13 @@ def as_float32(x: float) -> float:
     return float(np.float32(x))
 
 
+@unliteral
 @internal
 def _before(ht: NDArray[np.float64], hi: NDArray[np.int64], a: int, b: int) -> bool:
     return ht[a] < ht[b] or (ht[a] == ht[b] and hi[SEQ, a] < hi[SEQ, b])
 
 
+@unliteral
 @internal
 def _swap(ht: NDArray[np.float64], hi: NDArray[np.int64], a: int, b: int) -> None:
     ht[a], ht[b] = ht[b], ht[a]
@@ -98,6 +100,7 @@ def _swap(ht: NDArray[np.float64], hi: NDArray[np.int64], a: int, b: int) -> Non
         hi[r, a], hi[r, b] = hi[r, b], hi[r, a]
 
 
+@unliteral
 @jit
 def push(ht: NDArray[np.float64], hi: NDArray[np.int64], L: NDArray[np.int64], t: float, kind: int, arg: int,
          token: int) -> None:

@@ -60,7 +60,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from cosim.core.jit import internal, jit
+from cosim.core.jit import internal, jit, unliteral
 from cosim.core.state import BoolArray, FloatArray
 
 NO_SENDER = 0xFFFF
@@ -166,6 +166,7 @@ def grid_slot(t_heard: float, t_ref: float, grid_s: float, n_slots: int) -> int:
     return int(np.rint((t_heard - t_ref) / grid_s)) % n_slots
 
 
+@unliteral
 @jit
 def spread_move(gap_before: int, gap_after: int, alpha: float) -> int:
     """DESYNC on the grid: slots to move (positive = later) between neighbours ``gap_*`` slots away (>= 1).
@@ -194,6 +195,7 @@ def _occupy(i: int, t: float, t_ref: float, s: Slots) -> None:
             occupied[grid_slot(h, t_ref, grid, n_slots)] = True
 
 
+@unliteral
 @internal
 def _reslot(i: int, earliest: int, stay: bool, s: Slots) -> None:
     """Move drone i to a random slot free in ``s.occupied`` (or, if ``stay``, possibly its own, slot 0).
