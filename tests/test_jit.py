@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -42,3 +48,37 @@ def test_unliteral_compiles_a_helper_once_for_every_constant_a_caller_passes() -
     assert once.signatures == [(numba.int64, numba.int64)]
     assert once(4, 5) == 9  # called from Python: the same compilation
     assert len(once.signatures) == 1
+
+
+_SAVER = """
+import sys
+sys.path.insert(0, sys.argv[1])
+from numba.core import event
+import kern
+print(kern.one._cache.cache_path, flush=True)
+sys.stdin.readline()
+class Compiled(event.Listener):
+    def on_start(self, ev): pass
+    def on_end(self, ev): print("compiled", flush=True)  # numba saves to the disk cache right after
+with event.install_listener("numba:compile", Compiled()):
+    assert kern.one(1.0) == 2.0
+"""
+
+
+def test_a_save_to_the_disk_cache_waits_while_another_process_reads_the_folder(tmp_path: Path) -> None:
+    (tmp_path / "kern.py").write_text("from cosim.core.jit import jit\n\n\n@jit\ndef one(x):\n    return x + 1.0\n")
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    saver = subprocess.Popen([sys.executable, "-c", _SAVER, str(tmp_path)], stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, text=True, env=env)
+    assert saver.stdin is not None and saver.stdout is not None
+    folder = Path(saver.stdout.readline().strip())
+    folder.mkdir(parents=True, exist_ok=True)
+    with jit._folder_lock(str(folder), exclusive=False):  # as a process loading from the cache holds it
+        saver.stdin.write("go\n")
+        saver.stdin.flush()
+        assert saver.stdout.readline() == "compiled\n"
+        saver.poll()
+        time.sleep(0.5)  # unlocked, the save takes milliseconds: give it the time to be wrong
+        assert not list(folder.glob("*.nbi")) and saver.returncode is None
+    assert saver.wait(timeout=120) == 0
+    assert len(list(folder.glob("kern.one-*.nbi"))) == 1 and len(list(folder.glob("kern.one-*.nbc"))) == 1

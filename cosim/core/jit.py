@@ -9,12 +9,17 @@ made plain too.
 
 from __future__ import annotations
 
+import os
 import time
 import types
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any, TypeVar, cast
 
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - not POSIX
+    fcntl = None  # type: ignore[assignment]
 try:
     import numba
 except ImportError:  # pragma: no cover - depends on the environment
@@ -27,14 +32,50 @@ _PLAIN: dict[Any, Any] = {}
 
 def jit(fn: F) -> F:
     """Compile ``fn`` in nopython mode, cached on disk (so only the first run of an install pays for it)."""
-    return cast(F, numba.njit(cache=True, nogil=True)(fn)) if numba is not None else fn
+    return _shared_cache(numba.njit(cache=True, nogil=True)(fn)) if numba is not None else fn
 
 
 COMPILES = numba is not None and not numba.config.DISABLE_JIT  # type: ignore[attr-defined]
 """Whether :func:`jit` compiles (numba installed, ``NUMBA_DISABLE_JIT`` off): structrefs exist only then."""
 if COMPILES:
     from numba.core import types as _types
+    from numba.core.caching import FunctionCache
     from numba.core.registry import CPUDispatcher
+
+    class _SharedCache(FunctionCache):
+        """numba's disk cache of one kernel, safe for processes that fill it at once.
+
+        numba saves by reading the index, taking the first free data file number, then
+        writing the index and the data file (each atomically): two processes saving two
+        types of one kernel at once could pair one's index entry with the other's data.
+        Saves hold an exclusive lock on the cache folder, loads a shared one, so a load
+        never reads an index entry whose data file is not written yet.
+        """
+
+        def load_overload(self, sig: Any, target_context: Any) -> Any:
+            wait = _WAITS.pop(self._py_func, None)
+            if wait is not None:
+                wait()
+            with _folder_lock(self._cache_path, exclusive=False):
+                return super().load_overload(sig, target_context)
+
+        def save_overload(self, sig: Any, data: Any) -> None:
+            self._impl.locator.ensure_cache_path()
+            with _folder_lock(self._cache_path, exclusive=True):
+                super().save_overload(sig, data)
+
+    @contextmanager
+    def _folder_lock(folder: str, exclusive: bool) -> Iterator[None]:
+        """An advisory lock on ``folder`` (POSIX ``flock``; none elsewhere, or if the folder does not exist)."""
+        if fcntl is None or not os.path.isdir(folder):
+            yield
+            return
+        fd = os.open(os.path.join(folder, "cosim-cache.lock"), os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
+            yield
+        finally:
+            os.close(fd)  # releases the lock
 
     class _Unliteral(CPUDispatcher):
         """A dispatcher that types a call with its arguments' plain types (:func:`unliteral`)."""
@@ -50,6 +91,32 @@ if COMPILES:
             return tuple((name, _types.unliteral(typ)) for name, typ in fields)
 
 
+_WAITS: dict[Any, Callable[[], None]] = {}
+
+
+def _shared_cache(kernel: Any) -> Any:
+    """``kernel`` (a numba dispatcher, ``cache=True``) with its disk cache made :class:`_SharedCache`."""
+    if COMPILES:
+        kernel._cache = _SharedCache(kernel.py_func)
+    return kernel
+
+
+def wait_before_loading(kernel: Any, wait: Callable[[], None]) -> None:
+    """Call ``wait()`` before the jitted ``kernel`` is next looked up in the disk cache (once).
+
+    For a kernel another process is compiling into the cache (:mod:`cosim.core.compile_helper`).
+    """
+    _WAITS[kernel.py_func] = wait
+
+
+def in_disk_cache(kernel: Any) -> bool:
+    """Whether numba's disk cache holds a compilation of the jitted ``kernel`` (any types) for its current source."""
+    try:
+        return bool(kernel._cache._cache_file._load_index())
+    except (AttributeError, OSError, EOFError, ValueError):  # numba's private layout changed, or an unreadable index
+        return True
+
+
 def internal(fn: F) -> F:
     """:func:`jit` for a kernel called only from compiled code: no Python entry is built (its compile is shorter).
 
@@ -59,7 +126,7 @@ def internal(fn: F) -> F:
     if numba is None:
         return fn
     wrappers_off: dict[str, Any] = {"no_cpython_wrapper": True, "no_cfunc_wrapper": True}  # options numba's stubs omit
-    return cast(F, numba.njit(cache=True, nogil=True, **wrappers_off)(fn))
+    return _shared_cache(numba.njit(cache=True, nogil=True, **wrappers_off)(fn))
 
 
 def unliteral(fn: F) -> F:

@@ -30,7 +30,7 @@ import cosim
 from cosim.config.events import events_after_end
 from cosim.config.loader import LoadedConfig
 from cosim.config.models import SCHEMA_VERSION, Model, SimConfig
-from cosim.core import interrupt
+from cosim.core import compile_helper, interrupt
 from cosim.core.jit import load_machinery, watch_compiles
 from cosim.core.model import RunModel
 from cosim.core.rng import new_entropy
@@ -119,6 +119,8 @@ def run(loaded: LoadedConfig, out_dir: Path, *, force: bool = False, progress: b
     interrupt.check()
     entropy = cfg.seed if cfg.seed is not None else new_entropy()
     wall0 = time.perf_counter()
+    if progress:  # someone waits for this run: on an empty cache, a second core compiles part of it
+        compile_helper.start(cfg)
     notice = _CompileNotice(progress)
     with watch_compiles(notice.started, notice.finished):
         if cfg.model == Model.DRONE:  # its kernels are compiled: load numba now, while a signal exits at once
