@@ -60,6 +60,17 @@ def test_wait_returns_when_the_helper_is_done_and_ends_it_on_a_signal(monkeypatc
     assert sleeping.proc.returncode == -9  # killed, not waited for the minute
 
 
+def test_the_helper_ends_when_the_run_that_started_it_is_gone(tmp_path: Path) -> None:
+    """The run's end of the pipe closes (it exited, even by os._exit): the helper stops before it saves receive."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    helper = subprocess.Popen([sys.executable, "-m", "cosim.core.compile_helper"], stdin=subprocess.PIPE, env=env)
+    assert helper.stdin is not None
+    helper.stdin.write(load_config(QUICK_START, []).config.model_dump_json().encode() + b"\n")
+    helper.stdin.close()
+    assert helper.wait(timeout=300) == 0
+    assert not list(tmp_path.rglob("kernels.receive-*"))
+
+
 _CHILD = """
 import json, sys, tempfile
 from pathlib import Path

@@ -23,11 +23,14 @@ import atexit
 import os
 import subprocess
 import sys
+import threading
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+import cosim
 from cosim.config.models import Model, SimConfig
 from cosim.core import interrupt, jit
 from cosim.core.world import World
@@ -58,17 +61,21 @@ class Helper:
         if self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait()
+        if self.proc.stdin is not None:
+            self.proc.stdin.close()
 
 
 def start(cfg: SimConfig) -> Helper | None:
     """Start the helper for ``cfg`` if its compile can pay (see the module docstring); else None."""
     if not _pays(cfg):
         return None
+    here = str(Path(cosim.__file__).resolve().parents[1])  # the helper imports this very cosim
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (here, os.environ.get("PYTHONPATH")) if p)}
     proc = subprocess.Popen([sys.executable, "-m", __name__], stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+                            stderr=subprocess.DEVNULL, env=env)
     assert proc.stdin is not None
-    proc.stdin.write(cfg.model_dump_json().encode())
-    proc.stdin.close()
+    proc.stdin.write(cfg.model_dump_json().encode() + b"\n")
+    proc.stdin.flush()  # and kept open: the helper ends when this process does, however it ends (os._exit too)
     helper = Helper(proc)
     jit.wait_before_loading(kernels.receive, helper.wait)
     atexit.register(helper.stop)
@@ -77,7 +84,8 @@ def start(cfg: SimConfig) -> Helper | None:
 
 def _pays(cfg: SimConfig) -> bool:
     named = (cfg.firmware.phase_response, cfg.swarming.law, cfg.firmware.desync_rule, cfg.firmware.tx_schedule)
-    return (cfg.model == Model.DRONE and jit.COMPILES and len(os.sched_getaffinity(0)) > 1
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return (cfg.model == Model.DRONE and jit.COMPILES and cpus > 1
             and not any(rules.is_qualified(str(name)) for name in named) and not jit.in_disk_cache(kernels.receive))
 
 
@@ -95,5 +103,13 @@ def compile_receive(cfg: SimConfig) -> None:
                              numba.typeof(fw.params), numba.typeof(fw.kernel_slots), numba.typeof(fw.rearm_buffer)))
 
 
+def _exit_with_the_run() -> None:
+    """End this process once the run that started it is gone (its end of the stdin pipe closed)."""
+    sys.stdin.read()
+    os._exit(0)
+
+
 if __name__ == "__main__":
-    compile_receive(SimConfig.model_validate_json(sys.stdin.read()))
+    config = SimConfig.model_validate_json(sys.stdin.readline())
+    threading.Thread(target=_exit_with_the_run, daemon=True).start()
+    compile_receive(config)
