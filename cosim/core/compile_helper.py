@@ -98,9 +98,9 @@ def compile_receive(cfg: SimConfig) -> None:
     f8, i8 = numba.float64, numba.int64
     # receive(idx, t, t_sent, theta, x, y, sender, pred, est, d, p, s, rearm) (cosim.firmware.kernels.receive)
     receive: Any = kernels.receive
-    receive.compile((numba.typeof(receivers), f8, f8, f8, f8, f8, i8, i8,
-                             numba.typeof(fw.position_estimate()), numba.typeof(fw.kernel_drones),
-                             numba.typeof(fw.params), numba.typeof(fw.kernel_slots), numba.typeof(fw.rearm_buffer)))
+    receive.compile((numba.typeof(receivers), f8, f8, f8, f8, f8, i8, i8, numba.typeof(fw.position_estimate()),
+                     numba.typeof(fw.kernel_drones), numba.typeof(fw.params), numba.typeof(fw.kernel_slots),
+                     numba.typeof(fw.rearm_buffer)))
 
 
 def _exit_with_the_run() -> None:
