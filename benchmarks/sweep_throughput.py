@@ -12,15 +12,20 @@ Three ways to make ``--runs`` results of ``configs/n5_quincunx.toml`` cut to
 * ``hand-started``: ``dask scheduler`` and ``W`` single-threaded ``dask worker``
   processes started here as a user would on a cluster, then ``run_sweep(scheduler=FILE)``.
 
-Efficiency = runs per second / (W x the one-process rate); per-task overhead =
-W x wall / runs - the one-process time per run. Prints a table and appends one
-JSON line per mode to ``benchmarks/out/sweep_throughput.jsonl``.
+Efficiency = runs per second / (W x the one-process rate); overhead per run =
+W x wall / runs - the one-process time per run. CPU per run counts every
+process of the mode (this one with its client, scheduler and nannies, and the
+workers and hand-started processes once they have exited): on a machine that
+other work shares, it shows the cost that the wall figures mix with the load.
+Prints a table and appends one JSON line per mode to
+``benchmarks/out/sweep_throughput.jsonl``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import resource
 import subprocess
 import sys
 import tempfile
@@ -47,22 +52,28 @@ def make_sweep(where: Path, runs: int, duration_s: float) -> Sweep:
     return load_sweep(spec)
 
 
+def cpu_s() -> float:
+    """CPU seconds of this process and of its exited, waited-for descendants."""
+    mine, theirs = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return mine.ru_utime + mine.ru_stime + theirs.ru_utime + theirs.ru_stime
+
+
 def one_process(sweep: Sweep, out: Path) -> dict[str, Any]:
     """Every run through ``execute_run`` in this process, timed after one warm-up run."""
     tasks = [RunTask(r.index, r.name, sweep.base.text, str(sweep.base.path), r.overrides, str(out), ())
              for r in sweep.runs]
     out.mkdir(parents=True)
     execute_run(replace(tasks[0], name="warm_up"))  # loads the kernels
-    wall0, cpu0 = time.perf_counter(), time.process_time()
+    wall0, cpu0 = time.perf_counter(), cpu_s()
     failed = sum(execute_run(task)["status"] != "complete" for task in tasks)
-    return {"wall_s": time.perf_counter() - wall0, "cpu_s": time.process_time() - cpu0, "failed": failed}
+    return {"wall_s": time.perf_counter() - wall0, "cpu_s": cpu_s() - cpu0, "failed": failed}
 
 
 def local_cluster(sweep: Sweep, out: Path, workers: int) -> dict[str, Any]:
     """``cosim sweep``'s path: a new LocalCluster of ``workers`` single-threaded processes."""
-    wall0 = time.perf_counter()
+    wall0, cpu0 = time.perf_counter(), cpu_s()
     result = run_sweep(sweep, out, workers=workers, progress=False)
-    return {"wall_s": time.perf_counter() - wall0, "failed": result.n_failed}
+    return {"wall_s": time.perf_counter() - wall0, "cpu_s": cpu_s() - cpu0, "failed": result.n_failed}
 
 
 def hand_started(sweep: Sweep, out: Path, workers: int) -> dict[str, Any]:
@@ -71,7 +82,8 @@ def hand_started(sweep: Sweep, out: Path, workers: int) -> dict[str, Any]:
 
     dask = str(Path(sys.executable).with_name("dask"))
     file = out.parent / f"{out.name}.scheduler.json"
-    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    quiet: dict[str, Any] = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    cpu0 = cpu_s()
     procs = [subprocess.Popen([dask, "scheduler", "--scheduler-file", str(file), "--port", "0",
                                "--no-dashboard"], **quiet)]
     try:
@@ -85,11 +97,12 @@ def hand_started(sweep: Sweep, out: Path, workers: int) -> dict[str, Any]:
         with Client(scheduler_file=str(file)) as client:
             client.wait_for_workers(workers, timeout=START_TIMEOUT_S)
         result = run_sweep(sweep, out, scheduler=str(file), progress=False)
-        return {"wall_s": time.perf_counter() - wall0, "failed": result.n_failed}
+        wall_s = time.perf_counter() - wall0
     finally:
         for proc in reversed(procs):
             proc.terminate()
             proc.wait(timeout=30)
+    return {"wall_s": wall_s, "cpu_s": cpu_s() - cpu0, "failed": result.n_failed}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -108,7 +121,8 @@ def main(argv: list[str] | None = None) -> int:
     per_run_s = base["wall_s"] / a.runs
     print(f"{a.runs} runs of n5_quincunx x {a.duration} s, {a.workers} workers; load "
           f"{Path('/proc/loadavg').read_text().split()[:3]}")
-    print("| mode | wall s | runs/s | efficiency | per-task overhead ms |\n|---|---:|---:|---:|---:|")
+    print("| mode | wall s | runs/s | efficiency | overhead per run ms | CPU per run ms |\n"
+          "|---|---:|---:|---:|---:|---:|")
     OUT.parent.mkdir(parents=True, exist_ok=True)
     with OUT.open("a", encoding="utf-8") as log:
         for mode, got in modes.items():
@@ -116,7 +130,8 @@ def main(argv: list[str] | None = None) -> int:
             rate = a.runs / got["wall_s"]
             efficiency = rate / (workers / per_run_s)
             overhead_ms = 1000 * (workers * got["wall_s"] / a.runs - per_run_s)
-            print(f"| {mode} | {got['wall_s']:.1f} | {rate:.2f} | {efficiency:.2f} | {overhead_ms:.0f} |")
+            print(f"| {mode} | {got['wall_s']:.1f} | {rate:.2f} | {efficiency:.2f} | {overhead_ms:.0f} | "
+                  f"{1000 * got['cpu_s'] / a.runs:.0f} |")
             log.write(json.dumps({"mode": mode, "runs": a.runs, "duration_s": a.duration, "workers": workers,
                                   "efficiency": efficiency, "overhead_ms": overhead_ms, **got}) + "\n")
     failed = sum(got["failed"] for got in modes.values())

@@ -6,11 +6,13 @@ Layout of the output directory::
     DIR/runs/<run>.summary.json    its summarize() metrics, keyed to the file's size and mtime
     DIR/summary.h5, DIR/summary.csv  the table (cosim.sweep.table)
 
-Tasks carry plain data only (config text, override strings, paths); each
-worker builds its config, runs it, summarises the file it wrote and returns
-a small dict. A run whose complete result exists is not run again; a run that
+A Dask task carries one or more runs (:mod:`cosim.sweep.chunks` sizes it) as
+plain data only (config text, override strings, paths); the worker builds
+each run's config, runs it, summarises the file it wrote and returns a small
+dict per run. A run whose complete result exists is not run again; a run that
 raises is recorded with its error; a task whose worker dies is rescheduled by
-the Dask scheduler (``distributed.scheduler.allowed-failures`` times, then it
+the Dask scheduler (``distributed.scheduler.allowed-failures`` times; then
+each of its runs is tried in a task of its own, and a run whose task fails so
 is recorded as failed with ``KilledWorker``).
 """
 
@@ -26,7 +28,6 @@ import time
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
-from itertools import islice
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -37,6 +38,7 @@ from cosim.analysis.windows import tail_metrics
 from cosim.core import interrupt
 from cosim.core.runner import OutputError, check_output, run
 from cosim.io.results import ResultError, check_result, open_radio, read_attrs, read_provenance
+from cosim.sweep.chunks import TaskFeed
 from cosim.sweep.spec import Sweep, SweepRun, build_config, flatten
 from cosim.sweep.table import rows, write_table
 
@@ -94,18 +96,26 @@ class SweepResult:
 def execute_run(task: RunTask) -> Outcome:
     """Make (or find) one run's result and summarise it; never raises an ``Exception``.
 
-    Runs inside a Dask worker. An existing complete result is kept, so a task
-    that the scheduler reschedules after its worker died finishes the job.
+    Runs inside a Dask worker. An existing complete result is kept (and its
+    summary, if stored with this tail), so a task that the scheduler
+    reschedules after its worker died finishes the job.
     """
     final = Path(task.out_dir) / f"{task.name}.h5"  # as cosim.core.runner.result_path names it
     try:
         if not _is_complete(final):
             loaded = build_config(task.config_text, task.config_source, task.overrides)
             run(loaded, Path(task.out_dir), force=final.exists(), progress=False, argv=task.argv)
-        record = _write_sidecar(final, task.tail_s)
+        record = _read_sidecar(final, task.tail_s) or _write_sidecar(final, task.tail_s)
     except Exception as exc:  # a run that raises is a row of the table, not the end of the sweep
         return {"index": task.index, "status": "failed", "error": _error_text(exc)}
     return {"index": task.index, "status": "complete", "error": "", **record}
+
+
+def execute_chunk(tasks: Sequence[RunTask]) -> tuple[list[Outcome], float]:
+    """:func:`execute_run` of each task in turn (one Dask task); the outcomes and the wall seconds they took."""
+    wall0 = time.perf_counter()
+    outcomes = [execute_run(task) for task in tasks]
+    return outcomes, time.perf_counter() - wall0
 
 
 def run_sweep(sweep: Sweep, out_dir: str | Path, *, workers: int | None = None, scheduler: str | None = None,
@@ -242,39 +252,47 @@ def _read_sidecar(final: Path, tail_s: float | None) -> dict[str, Any] | None:
 
 
 def _submit_all(client: Client, tasks: Sequence[RunTask], max_in_flight: int | None) -> Iterator[Outcome]:
-    """Yield each task's outcome as it completes, with at most ``max_in_flight`` futures out."""
+    """Yield each run's outcome as its task completes, with at most ``max_in_flight`` tasks out.
+
+    The runs of a task that failed as a whole (``KilledWorker``) go again in a
+    task each, so that only the run that kills its worker is recorded as failed.
+    """
     from distributed import as_completed
 
-    limit = max_in_flight or max(MIN_IN_FLIGHT, 4 * sum(client.nthreads().values()))
-    queue = iter(tasks)
-    pending: dict[Any, RunTask] = {}
+    threads = sum(client.nthreads().values())
+    limit = max_in_flight or max(MIN_IN_FLIGHT, 4 * threads)
+    feed = TaskFeed(tasks, max(threads, 1))  # a cluster that grows later: TARGET_TASK_S still bounds the tail
+    pending: dict[Any, tuple[RunTask, ...]] = {}
     futures = as_completed()
 
-    def submit(task: RunTask) -> None:
-        future = client.submit(execute_run, task, key=f"cosim-run-{task.name}-{secrets.token_hex(4)}", pure=False)
-        pending[future.key] = task
-        futures.add(future)
+    def refill() -> None:
+        while feed and len(pending) < limit:
+            chunk = feed.take()
+            key = f"cosim-run-{chunk[0].name}-{len(chunk)}-{secrets.token_hex(4)}"
+            future = client.submit(execute_chunk, chunk, key=key, pure=False)
+            pending[future.key] = chunk
+            futures.add(future)
 
-    for task in islice(queue, limit):
-        submit(task)
-    while not futures.is_empty():
-        interrupt.check()  # a SIGINT / SIGTERM the command line recorded: stop between runs
+    refill()
+    while pending:
+        interrupt.check()  # a SIGINT / SIGTERM the command line recorded: stop between tasks
         if not futures.has_ready():
             time.sleep(POLL_S)
             continue
         for future in futures.next_batch(block=False):
-            yield _outcome_of(future, pending.pop(future.key))
+            chunk = pending.pop(future.key)
+            if future.status == "finished":
+                outcomes, elapsed_s = future.result()
+                feed.done(chunk, elapsed_s)
+                yield from outcomes
+            elif not feed.retry_alone(chunk):
+                yield _failure(chunk[0], future)
             future.release()
-            following = next(queue, None)
-            if following is not None:
-                submit(following)
+        refill()
 
 
-def _outcome_of(future: Future[Outcome], task: RunTask) -> Outcome:
-    """The task's own outcome, or a failure record when the task could not finish (e.g. KilledWorker)."""
-    if future.status == "finished":
-        outcome: Outcome = future.result()
-        return outcome
+def _failure(task: RunTask, future: Future[Any]) -> Outcome:
+    """The failure record of a run whose task could not finish (e.g. KilledWorker)."""
     error = future.exception() if future.status == "error" else RuntimeError(f"task {future.status}")
     return {"index": task.index, "status": "failed", "error": _error_text(error)}
 
