@@ -11,6 +11,7 @@ import argparse
 import csv
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -28,7 +29,7 @@ from cosim.analysis.windows import tail_metrics
 from cosim.cli.exits import ExitCode
 from cosim.cli.sweep import add_commands
 from cosim.config.loader import ConfigError, apply_overrides
-from cosim.io.results import check_result, open_dataset, open_radio, read_attrs
+from cosim.io.results import check_result, open_dataset, open_radio, read_attrs, read_provenance
 from cosim.sweep import load_sweep, read_table, run_sweep
 from cosim.sweep.spec import derive_seed, toml_value
 from tests.conftest import CONFIGS, run_cli
@@ -272,6 +273,31 @@ def test_rerun_skips_every_complete_run(smoke_out: Path,
     assert time.perf_counter() - t0 < 5.0
     assert {p: p.stat().st_mtime_ns for p in (out / "runs").glob("*.h5")} == before
     assert read_table(out / "summary.h5")["status"].values.tolist() == ["complete"] * 4
+
+
+def test_a_rerun_trusts_a_current_summary_and_checks_a_changed_result(
+        smoke_out: Path, cluster: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A result whose stored summary matches its size and mtime is skipped unchecked; one changed since is
+    checked whole, found damaged and run again."""
+    from cosim.sweep import execute
+
+    runs = tmp_path / "out" / "runs"
+    shutil.copytree(smoke_out / "runs", runs)  # copy2: sizes and mtimes kept, so the summaries still match
+    sweep = load_sweep(SMOKE_SWEEP)
+    damaged = runs / sweep.runs[1].file_name
+    damaged.write_bytes(damaged.read_bytes()[:4096])
+    checked: dict[str, bool] = {}
+
+    def spy(path: Path, *, check: bool = True) -> dict[str, str]:
+        checked[Path(path).name] = check
+        return read_provenance(path, check=check)
+
+    monkeypatch.setattr(execute, "read_provenance", spy)
+    result = run_sweep(sweep, tmp_path / "out", scheduler=cluster.scheduler_address, progress=False)
+    assert (result.n_skipped, result.n_ran, result.n_failed) == (3, 1, 0)
+    assert checked == {run.file_name: run.index == 1 for run in sweep.runs}
+    check_result(damaged)
+    assert read_attrs(damaged)["seed_entropy"] == str(sweep.runs[1].seed)
 
 
 @pytest.mark.slow

@@ -170,23 +170,25 @@ def _task(run_: SweepRun, sweep: Sweep, runs_dir: Path, argv: Sequence[str]) -> 
 def _resume(runs: Iterable[SweepRun], runs_dir: Path, tail_s: float | None) -> dict[int, Outcome]:
     """Outcomes of runs already complete and summarised; refuses results of another config.
 
-    A complete result whose stored summary is stale (another ``tail_s``) is
-    summarised again by its task, not run again.
+    A summary that belongs to the file as it is now vouches for it (it was
+    written after the file's check), so only a file without one is checked
+    whole. A complete result whose stored summary is stale (another
+    ``tail_s``) is summarised again by its task, not run again.
     """
     done, conflicts = {}, []
     for run_ in runs:
         final = runs_dir / run_.file_name
+        record = _stored_summary(final)
         try:
-            stored = read_provenance(final).get("config_resolved_json")
+            stored = read_provenance(final, check=record is None).get("config_resolved_json")
         except ResultError:
             continue  # missing, .part or damaged: (re)run it
         if not _same_config(stored, run_.resolved_json):
             conflicts.append(f"{final}: holds a result of another config than run {run_.index} of this sweep "
                              "(delete it or use another --out)")
             continue
-        record = _read_sidecar(final, tail_s)
-        if record is not None:
-            done[run_.index] = {"index": run_.index, "status": "complete", "error": "", **record}
+        if record is not None and record.get("tail_s") == tail_s:
+            done[run_.index] = {"index": run_.index, "status": "complete", "error": "", **_kept(record)}
     if conflicts:
         raise OutputError("\n".join(conflicts))
     return done
@@ -234,20 +236,31 @@ def _write_sidecar(final: Path, tail_s: float | None) -> dict[str, Any]:
     part = _sidecar(final).with_suffix(".json.part")
     part.write_text(json.dumps(record), encoding="utf-8")
     os.replace(part, _sidecar(final))
-    return {k: record[k] for k in ("wall_time_s", "metrics")}
+    return _kept(record)
 
 
 def _read_sidecar(final: Path, tail_s: float | None) -> dict[str, Any] | None:
     """The stored summary, if it belongs to the file as it is now and has the same tail."""
+    record = _stored_summary(final)
+    return None if record is None or record.get("tail_s") != tail_s else _kept(record)
+
+
+def _stored_summary(final: Path) -> dict[str, Any] | None:
+    """The sidecar's record, if it belongs to the file as it is now (same size and mtime)."""
     try:
         record = json.loads(_sidecar(final).read_text(encoding="utf-8"))
         stat = final.stat()
     except (OSError, ValueError):
         return None
+    if not isinstance(record, dict):
+        return None
     if (record.get("result_size"), record.get("result_mtime_ns")) != (stat.st_size, stat.st_mtime_ns):
         return None
-    if record.get("tail_s") != tail_s:
-        return None
+    return record
+
+
+def _kept(record: dict[str, Any]) -> dict[str, Any]:
+    """What an outcome keeps of a sidecar record."""
     return {k: record[k] for k in ("wall_time_s", "metrics")}
 
 
