@@ -50,6 +50,13 @@ CONNECT_TIMEOUT_S = 30.0
 MIN_IN_FLIGHT = 16
 POLL_S = 0.1
 """Seconds between two looks at finished runs and at a recorded signal."""
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.admin.tick.interval": "200ms",
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.worker.profile.interval": "100ms",
+}
+"""Dask settings of the local cluster: its periodic bookkeeping (event-loop ticks, system monitor,
+the profiler's stack samples; defaults 20 ms, 0.5 s, 10 ms) took ~15 % of a core beside 2 busy workers."""
 Outcome = dict[str, Any]
 
 
@@ -324,10 +331,13 @@ def _dask_client(workers: int | None, scheduler: str | None, verbose: bool) -> I
         with client:
             yield client
         return
+    import dask
+
     dashboard = importlib.util.find_spec("bokeh") is not None  # distributed serves it only with bokeh
-    with LocalCluster(n_workers=workers or _cores(), threads_per_worker=1, processes=True,
-                      dashboard_address="127.0.0.1:0",  # a free port: the default 8787 warns when taken
-                      silence_logs=logging.WARNING if verbose else logging.ERROR) as cluster, \
+    with dask.config.set(LOCAL_CLUSTER_CONFIG), \
+            LocalCluster(n_workers=workers or _cores(), threads_per_worker=1, processes=True,
+                         dashboard_address="127.0.0.1:0",  # a free port: the default 8787 warns when taken
+                         silence_logs=logging.WARNING if verbose else logging.ERROR) as cluster, \
             Client(cluster) as client:
         if verbose:
             print(f"Dask dashboard: {client.dashboard_link}" if dashboard else
