@@ -6,11 +6,13 @@ Layout of the output directory::
     DIR/runs/<run>.summary.json    its summarize() metrics, keyed to the file's size and mtime
     DIR/summary.h5, DIR/summary.csv  the table (cosim.sweep.table)
 
-Tasks carry plain data only (config text, override strings, paths); each
-worker builds its config, runs it, summarises the file it wrote and returns
-a small dict. A run whose complete result exists is not run again; a run that
+A Dask task carries one or more runs (:mod:`cosim.sweep.chunks` sizes it) as
+plain data only (config text, override strings, paths); the worker builds
+each run's config, runs it, summarises the file it wrote and returns a small
+dict per run. A run whose complete result exists is not run again; a run that
 raises is recorded with its error; a task whose worker dies is rescheduled by
-the Dask scheduler (``distributed.scheduler.allowed-failures`` times, then it
+the Dask scheduler (``distributed.scheduler.allowed-failures`` times; then
+each of its runs is tried in a task of its own, and a run whose task fails so
 is recorded as failed with ``KilledWorker``).
 """
 
@@ -26,7 +28,6 @@ import time
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
-from itertools import islice
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -37,6 +38,7 @@ from cosim.analysis.windows import tail_metrics
 from cosim.core import interrupt
 from cosim.core.runner import OutputError, check_output, run
 from cosim.io.results import ResultError, check_result, open_radio, read_attrs, read_provenance
+from cosim.sweep.chunks import TaskFeed
 from cosim.sweep.spec import Sweep, SweepRun, build_config, flatten
 from cosim.sweep.table import rows, write_table
 
@@ -48,6 +50,13 @@ CONNECT_TIMEOUT_S = 30.0
 MIN_IN_FLIGHT = 16
 POLL_S = 0.1
 """Seconds between two looks at finished runs and at a recorded signal."""
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.admin.tick.interval": "200ms",
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.worker.profile.interval": "100ms",
+}
+"""Dask settings of the local cluster: its periodic bookkeeping (event-loop ticks, system monitor,
+the profiler's stack samples; defaults 20 ms, 0.5 s, 10 ms) took ~15 % of a core beside 2 busy workers."""
 Outcome = dict[str, Any]
 
 
@@ -94,18 +103,26 @@ class SweepResult:
 def execute_run(task: RunTask) -> Outcome:
     """Make (or find) one run's result and summarise it; never raises an ``Exception``.
 
-    Runs inside a Dask worker. An existing complete result is kept, so a task
-    that the scheduler reschedules after its worker died finishes the job.
+    Runs inside a Dask worker. An existing complete result is kept (and its
+    summary, if stored with this tail), so a task that the scheduler
+    reschedules after its worker died finishes the job.
     """
     final = Path(task.out_dir) / f"{task.name}.h5"  # as cosim.core.runner.result_path names it
     try:
         if not _is_complete(final):
             loaded = build_config(task.config_text, task.config_source, task.overrides)
             run(loaded, Path(task.out_dir), force=final.exists(), progress=False, argv=task.argv)
-        record = _write_sidecar(final, task.tail_s)
+        record = _read_sidecar(final, task.tail_s) or _write_sidecar(final, task.tail_s)
     except Exception as exc:  # a run that raises is a row of the table, not the end of the sweep
         return {"index": task.index, "status": "failed", "error": _error_text(exc)}
     return {"index": task.index, "status": "complete", "error": "", **record}
+
+
+def execute_chunk(tasks: Sequence[RunTask]) -> tuple[list[Outcome], float]:
+    """:func:`execute_run` of each task in turn (one Dask task); the outcomes and the wall seconds they took."""
+    wall0 = time.perf_counter()
+    outcomes = [execute_run(task) for task in tasks]
+    return outcomes, time.perf_counter() - wall0
 
 
 def run_sweep(sweep: Sweep, out_dir: str | Path, *, workers: int | None = None, scheduler: str | None = None,
@@ -160,23 +177,25 @@ def _task(run_: SweepRun, sweep: Sweep, runs_dir: Path, argv: Sequence[str]) -> 
 def _resume(runs: Iterable[SweepRun], runs_dir: Path, tail_s: float | None) -> dict[int, Outcome]:
     """Outcomes of runs already complete and summarised; refuses results of another config.
 
-    A complete result whose stored summary is stale (another ``tail_s``) is
-    summarised again by its task, not run again.
+    A summary that belongs to the file as it is now vouches for it (it was
+    written after the file's check), so only a file without one is checked
+    whole. A complete result whose stored summary is stale (another
+    ``tail_s``) is summarised again by its task, not run again.
     """
     done, conflicts = {}, []
     for run_ in runs:
         final = runs_dir / run_.file_name
+        record = _stored_summary(final)
         try:
-            stored = read_provenance(final).get("config_resolved_json")
+            stored = read_provenance(final, check=record is None).get("config_resolved_json")
         except ResultError:
             continue  # missing, .part or damaged: (re)run it
         if not _same_config(stored, run_.resolved_json):
             conflicts.append(f"{final}: holds a result of another config than run {run_.index} of this sweep "
                              "(delete it or use another --out)")
             continue
-        record = _read_sidecar(final, tail_s)
-        if record is not None:
-            done[run_.index] = {"index": run_.index, "status": "complete", "error": "", **record}
+        if record is not None and record.get("tail_s") == tail_s:
+            done[run_.index] = {"index": run_.index, "status": "complete", "error": "", **_kept(record)}
     if conflicts:
         raise OutputError("\n".join(conflicts))
     return done
@@ -224,57 +243,76 @@ def _write_sidecar(final: Path, tail_s: float | None) -> dict[str, Any]:
     part = _sidecar(final).with_suffix(".json.part")
     part.write_text(json.dumps(record), encoding="utf-8")
     os.replace(part, _sidecar(final))
-    return {k: record[k] for k in ("wall_time_s", "metrics")}
+    return _kept(record)
 
 
 def _read_sidecar(final: Path, tail_s: float | None) -> dict[str, Any] | None:
     """The stored summary, if it belongs to the file as it is now and has the same tail."""
+    record = _stored_summary(final)
+    return None if record is None or record.get("tail_s") != tail_s else _kept(record)
+
+
+def _stored_summary(final: Path) -> dict[str, Any] | None:
+    """The sidecar's record, if it belongs to the file as it is now (same size and mtime)."""
     try:
         record = json.loads(_sidecar(final).read_text(encoding="utf-8"))
         stat = final.stat()
     except (OSError, ValueError):
         return None
+    if not isinstance(record, dict):
+        return None
     if (record.get("result_size"), record.get("result_mtime_ns")) != (stat.st_size, stat.st_mtime_ns):
         return None
-    if record.get("tail_s") != tail_s:
-        return None
+    return record
+
+
+def _kept(record: dict[str, Any]) -> dict[str, Any]:
+    """What an outcome keeps of a sidecar record."""
     return {k: record[k] for k in ("wall_time_s", "metrics")}
 
 
 def _submit_all(client: Client, tasks: Sequence[RunTask], max_in_flight: int | None) -> Iterator[Outcome]:
-    """Yield each task's outcome as it completes, with at most ``max_in_flight`` futures out."""
+    """Yield each run's outcome as its task completes, with at most ``max_in_flight`` tasks out.
+
+    The runs of a task that failed as a whole (``KilledWorker``) go again in a
+    task each, so that only the run that kills its worker is recorded as failed.
+    """
     from distributed import as_completed
 
-    limit = max_in_flight or max(MIN_IN_FLIGHT, 4 * sum(client.nthreads().values()))
-    queue = iter(tasks)
-    pending: dict[Any, RunTask] = {}
+    threads = sum(client.nthreads().values())
+    limit = max_in_flight or max(MIN_IN_FLIGHT, 4 * threads)
+    feed = TaskFeed(tasks, max(threads, 1))  # a cluster that grows later: TARGET_TASK_S still bounds the tail
+    pending: dict[Any, tuple[RunTask, ...]] = {}
     futures = as_completed()
 
-    def submit(task: RunTask) -> None:
-        future = client.submit(execute_run, task, key=f"cosim-run-{task.name}-{secrets.token_hex(4)}", pure=False)
-        pending[future.key] = task
-        futures.add(future)
+    def refill() -> None:
+        while feed and len(pending) < limit:
+            chunk = feed.take()
+            key = f"cosim-run-{chunk[0].name}-{len(chunk)}-{secrets.token_hex(4)}"
+            future = client.submit(execute_chunk, chunk, key=key, pure=False)
+            pending[future.key] = chunk
+            futures.add(future)
 
-    for task in islice(queue, limit):
-        submit(task)
-    while not futures.is_empty():
-        interrupt.check()  # a SIGINT / SIGTERM the command line recorded: stop between runs
+    refill()
+    while pending:
+        interrupt.check()  # a SIGINT / SIGTERM the command line recorded: stop between tasks
         if not futures.has_ready():
             time.sleep(POLL_S)
             continue
         for future in futures.next_batch(block=False):
-            yield _outcome_of(future, pending.pop(future.key))
+            chunk = pending.pop(future.key)
+            if future.status == "finished":
+                outcomes, elapsed_s = future.result()
+                feed.done(chunk, elapsed_s)
+                yield from outcomes
+            elif not feed.retry_alone(chunk):
+                yield _failure(chunk[0], future)
             future.release()
-            following = next(queue, None)
-            if following is not None:
-                submit(following)
+        refill()
 
 
-def _outcome_of(future: Future[Outcome], task: RunTask) -> Outcome:
-    """The task's own outcome, or a failure record when the task could not finish (e.g. KilledWorker)."""
-    if future.status == "finished":
-        outcome: Outcome = future.result()
-        return outcome
+def _failure(task: RunTask, future: Future[Any]) -> Outcome:
+    """The failure record of a run whose task could not finish (e.g. KilledWorker)."""
     error = future.exception() if future.status == "error" else RuntimeError(f"task {future.status}")
     return {"index": task.index, "status": "failed", "error": _error_text(error)}
 
@@ -293,10 +331,13 @@ def _dask_client(workers: int | None, scheduler: str | None, verbose: bool) -> I
         with client:
             yield client
         return
+    import dask
+
     dashboard = importlib.util.find_spec("bokeh") is not None  # distributed serves it only with bokeh
-    with LocalCluster(n_workers=workers or _cores(), threads_per_worker=1, processes=True,
-                      dashboard_address="127.0.0.1:0",  # a free port: the default 8787 warns when taken
-                      silence_logs=logging.WARNING if verbose else logging.ERROR) as cluster, \
+    with dask.config.set(LOCAL_CLUSTER_CONFIG), \
+            LocalCluster(n_workers=workers or _cores(), threads_per_worker=1, processes=True,
+                         dashboard_address="127.0.0.1:0",  # a free port: the default 8787 warns when taken
+                         silence_logs=logging.WARNING if verbose else logging.ERROR) as cluster, \
             Client(cluster) as client:
         if verbose:
             print(f"Dask dashboard: {client.dashboard_link}" if dashboard else
