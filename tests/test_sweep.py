@@ -262,15 +262,19 @@ def test_local_sweep_writes_one_file_per_run_and_the_table(smoke_out: Path) -> N
     assert not list(out.rglob("*.part"))
 
 
-def test_rerun_skips_every_complete_run(smoke_out: Path,
-                                        capsys: pytest.CaptureFixture[str]) -> None:
+def test_rerun_skips_every_complete_run(smoke_out: Path, capsys: pytest.CaptureFixture[str],
+                                        monkeypatch: pytest.MonkeyPatch) -> None:
     """The second time nothing runs (no cluster is even started) and no result is touched."""
+    from cosim.sweep import execute
+
+    def no_cluster(*_args: Any) -> Any:
+        raise AssertionError("a rerun with every result complete started a Dask cluster")
+
+    monkeypatch.setattr(execute, "_dask_client", no_cluster)
     out = smoke_out
     before = {p: p.stat().st_mtime_ns for p in (out / "runs").glob("*.h5")}
-    t0 = time.perf_counter()
     code, report, _ = sweep_cli(capsys, SMOKE_SWEEP, "--out", out)
     assert code == ExitCode.OK and (report["n_skipped"], report["n_ran"], report["n_failed"]) == (4, 0, 0)
-    assert time.perf_counter() - t0 < 5.0
     assert {p: p.stat().st_mtime_ns for p in (out / "runs").glob("*.h5")} == before
     assert read_table(out / "summary.h5")["status"].values.tolist() == ["complete"] * 4
 
