@@ -34,6 +34,7 @@ from cosim.io import layout as h5
 from cosim.io.frames import FrameLog
 from cosim.io.layout import Variable
 from cosim.io.samples import SampleLog
+from cosim.io.schema import mark_written
 from cosim.radio.outcomes import N_OUTCOMES
 
 __all__ = ["SCHEMA_VERSION", "Recorder", "Variable"]
@@ -322,6 +323,7 @@ class Recorder:
         self._file.attrs["status"] = status  # last: a file that says complete is complete
         self._close()
         h5.publish(self.part_path, self.final_path)
+        mark_written(self.final_path)
         return self.final_path
 
     def abort(self, status: str, message: str) -> Path:

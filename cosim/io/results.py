@@ -22,7 +22,7 @@ import xarray as xr
 import cosim
 from cosim.core.messages import one_line
 from cosim.io.recorder import SCHEMA_VERSION
-from cosim.io.schema import READ_ERRORS, first_problem
+from cosim.io.schema import READ_ERRORS, WRITTEN_HERE, FileKey, file_key, first_problem
 
 SUPPORTED_SCHEMA_VERSIONS = frozenset({SCHEMA_VERSION})
 EXIT_NOT_A_RESULT = 5
@@ -70,7 +70,7 @@ def check_result(path: str | Path, require: Mapping[str, Sequence[str]] | None =
         or a required dataset missing.
     """
     path = Path(path)
-    key = _key(path)
+    key = file_key(path)
     known = None if key is None else _VERIFIED.get(key)
     if known is not None:  # checked whole before and unchanged since
         _check_datasets(path, require or {}, known)
@@ -103,14 +103,14 @@ def check_result(path: str | Path, require: Mapping[str, Sequence[str]] | None =
     _check_datasets(path, require or {}, _verify(path))
 
 
-_VERIFIED: dict[tuple[str, int, int, int], dict[str, tuple[str, ...]]] = {}
+_VERIFIED: dict[FileKey, dict[str, tuple[str, ...]]] = {}
 """Files verified in this process, by (path, inode, size, mtime), with every dataset's dimension names:
 every reader checks, each file is checked once."""
 
 
 def _verify(path: Path) -> dict[str, tuple[str, ...]]:
     """Every dataset read (checksums) and checked against the schema (:mod:`cosim.io.schema`); their dims."""
-    key = _key(path)
+    key = file_key(path)
     if key is None:
         raise ResultError(f"{path}: no such file")
     known = _VERIFIED.get(key)
@@ -119,22 +119,13 @@ def _verify(path: Path) -> dict[str, tuple[str, ...]]:
     dims: dict[str, tuple[str, ...]] = {}
     try:
         with h5py.File(path, "r") as f:
-            problem = first_problem(f, dims)
+            problem = first_problem(f, dims, read_data=key not in WRITTEN_HERE)
     except READ_ERRORS as exc:
         raise ResultError(f"{path}: damaged HDF5 file: {one_line(exc, 300)}") from None
     if problem is not None:
         raise ResultError(f"{path}: {problem}")
     _VERIFIED[key] = dims
     return dims
-
-
-def _key(path: Path) -> tuple[str, int, int, int] | None:
-    """What :data:`_VERIFIED` knows a file by; None if it cannot be stat'ed."""
-    try:
-        stat = path.stat()
-    except OSError:
-        return None
-    return (str(path.resolve()), stat.st_ino, stat.st_size, stat.st_mtime_ns)
 
 
 def _skew(version: Any) -> str:

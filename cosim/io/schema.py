@@ -5,11 +5,14 @@ the data (so that HDF5 verifies each chunk's Fletcher-32), compares the text of
 string datasets with their CRC-32 (:func:`cosim.io.layout.text_checksum`), and
 checks dimensions and dtype against :data:`SCHEMA` (datasets it does not list,
 such as a model's extra variables, must be numeric, with every axis on a
-dimension scale of its length; root ones must start with ``time``).
+dimension scale of its length; root ones must start with ``time``). A file this
+process wrote (:func:`mark_written`) needs only the structure checked: its data
+are what the process wrote (a sweep worker summarises each run it just made).
 """
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import h5py
@@ -36,12 +39,33 @@ SCHEMA: dict[str, tuple[tuple[str, ...], str]] = {
 }
 """Dataset path -> (dimension names, dtype kind: "f" float, "i" integer, "s" string)."""
 DAMAGED = "damaged: "  # marks a dataset problem that is damage, not a layout mismatch
+FileKey = tuple[str, int, int, int]
+WRITTEN_HERE: set[FileKey] = set()
+"""Result files this process wrote and closed, by :func:`file_key` (so a later change is a new key)."""
 
 
-def first_problem(f: h5py.File, dims: dict[str, tuple[str, ...]] | None = None) -> str | None:
+def file_key(path: Path) -> FileKey | None:
+    """A file as it is now: (resolved path, inode, size, mtime in ns); None if it cannot be stat'ed."""
+    try:
+        stat = path.stat()
+    except OSError:
+        return None
+    return (str(path.resolve()), stat.st_ino, stat.st_size, stat.st_mtime_ns)
+
+
+def mark_written(path: Path) -> None:
+    """Note that this process wrote ``path`` as it is now (the recorder calls it on a finished result)."""
+    key = file_key(path)
+    if key is not None:
+        WRITTEN_HERE.add(key)
+
+
+def first_problem(f: h5py.File, dims: dict[str, tuple[str, ...]] | None = None, *,
+                  read_data: bool = True) -> str | None:
     """The first thing wrong with ``f``: "damaged file: ..." or "not a usable result: dataset NAME: ...", or None.
 
-    ``dims``, if given, receives the dimension names of every dataset checked (by path).
+    ``dims``, if given, receives the dimension names of every dataset checked (by path);
+    ``read_data=False`` checks the structure only (no data read, no checksum compared).
     """
     found: list[str] = []
     seen = {} if dims is None else dims
@@ -49,7 +73,7 @@ def first_problem(f: h5py.File, dims: dict[str, tuple[str, ...]] | None = None) 
     def visit(name: str, obj: Any) -> bool | None:
         if isinstance(obj, h5py.Dataset):
             try:
-                problem = _dataset_problem(name, obj, seen)
+                problem = _dataset_problem(name, obj, seen, read_data)
             except READ_ERRORS as exc:  # e.g. its dimension scales were replaced or are damaged
                 problem = f"{DAMAGED}its metadata cannot be read ({' '.join(str(exc).split())[:200]})"
             if problem is not None:
@@ -66,14 +90,14 @@ def first_problem(f: h5py.File, dims: dict[str, tuple[str, ...]] | None = None) 
     return found[0] if found else None
 
 
-def _dataset_problem(name: str, dset: h5py.Dataset, seen: dict[str, tuple[str, ...]]) -> str | None:
-    try:
-        data = dset[()]
-    except READ_ERRORS as exc:
-        return f"{DAMAGED}its data fail their checksum or cannot be read ({' '.join(str(exc).split())[:200]})"
+def _dataset_problem(name: str, dset: h5py.Dataset, seen: dict[str, tuple[str, ...]], read_data: bool) -> str | None:
     kind = "s" if h5py.check_string_dtype(dset.dtype) is not None else dset.dtype.kind.replace("u", "i")
-    if kind == "s":
-        stored = dset.attrs.get(TEXT_CHECKSUM_ATTR)
+    if read_data:
+        try:
+            data = dset[()]
+        except READ_ERRORS as exc:
+            return f"{DAMAGED}its data fail their checksum or cannot be read ({' '.join(str(exc).split())[:200]})"
+        stored = dset.attrs.get(TEXT_CHECKSUM_ATTR) if kind == "s" else None
         if stored is not None and int(stored) != text_checksum(data):
             return f"{DAMAGED}its text fails its CRC-32"
     if name.startswith("provenance/"):
