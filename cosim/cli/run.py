@@ -6,13 +6,14 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from cosim.cli.exits import ExitCode
-from cosim.config.events import events_after_end
-from cosim.config.loader import ConfigError, LoadedConfig, load_config
-from cosim.config.models import SimConfig
 from cosim.core.messages import one_line
+
+if TYPE_CHECKING:
+    from cosim.config.loader import LoadedConfig
+    from cosim.config.models import SimConfig
 
 
 def add_commands(subparsers: Any) -> None:
@@ -35,6 +36,9 @@ def add_commands(subparsers: Any) -> None:
 
 
 def _load(args: argparse.Namespace) -> LoadedConfig | None:
+    # the config models (pydantic, ~0.5 s to import) only for the commands that load a config
+    from cosim.config.loader import ConfigError, load_config
+
     overrides = list(args.set)
     if getattr(args, "seed", None) is not None:
         overrides.append(f"seed={args.seed}")
@@ -62,6 +66,8 @@ def validate_command(args: argparse.Namespace, _argv: list[str]) -> ExitCode:
 
 def _late_note(cfg: SimConfig) -> str:
     """``; after the end, never happening: events.N (...)`` for a shortened run's later events, else ""."""
+    from cosim.config.events import events_after_end
+
     late = events_after_end(cfg.events, cfg.duration_s)
     return f"; after the end, never happening: {', '.join(late)}" if late else ""
 

@@ -207,7 +207,7 @@ def _load_group(group: h5py.Group, prefix: str, dims: Mapping[str, tuple[str, ..
         string = h5py.check_string_dtype(dset.dtype) is not None
         values = np.asarray(dset.asstr()[()], dtype=str) if string else dset[()]
         attrs = _plain_attrs(dset.attrs, decode_only=True, skip=_NETCDF_BOOKKEEPING)
-        (coords if axes == (name,) else data)[name] = xr.Variable(axes, values, attrs)
+        (coords if axes == (name,) else data)[name] = xr.Variable(axes, values, attrs, fastpath=True)
     return xr.Dataset(data, coords, attrs=_plain_attrs(group.attrs, decode_only=True))
 
 
