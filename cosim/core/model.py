@@ -33,7 +33,7 @@ class RunModel(Protocol):
         """Advance to ``until_s``."""
 
     def call_every(self, period_s: float, action: Callable[[float], None]) -> None:
-        """Call ``action(t)`` every ``period_s`` of simulated time from t = 0 (e.g. progress)."""
+        """Call ``action(t)`` every ``period_s`` of simulated time from t = 0 (e.g. a benchmark's probe)."""
 
     @property
     def n_frames(self) -> int:

@@ -194,8 +194,9 @@ def _resume(runs: Iterable[SweepRun], runs_dir: Path, tail_s: float | None) -> d
             conflicts.append(f"{final}: holds a result of another config than run {run_.index} of this sweep "
                              "(delete it or use another --out)")
             continue
-        if record is not None and record.get("tail_s") == tail_s:
-            done[run_.index] = {"index": run_.index, "status": "complete", "error": "", **_kept(record)}
+        kept = _with_tail(record, tail_s)
+        if kept is not None:
+            done[run_.index] = {"index": run_.index, "status": "complete", "error": "", **kept}
     if conflicts:
         raise OutputError("\n".join(conflicts))
     return done
@@ -248,7 +249,11 @@ def _write_sidecar(final: Path, tail_s: float | None) -> dict[str, Any]:
 
 def _read_sidecar(final: Path, tail_s: float | None) -> dict[str, Any] | None:
     """The stored summary, if it belongs to the file as it is now and has the same tail."""
-    record = _stored_summary(final)
+    return _with_tail(_stored_summary(final), tail_s)
+
+
+def _with_tail(record: dict[str, Any] | None, tail_s: float | None) -> dict[str, Any] | None:
+    """What an outcome keeps of ``record``, if there is one and it was made with ``tail_s``."""
     return None if record is None or record.get("tail_s") != tail_s else _kept(record)
 
 
