@@ -27,7 +27,7 @@ import xarray as xr
 
 from cosim.analysis.windows import tail_metrics
 from cosim.cli.exits import ExitCode
-from cosim.cli.sweep import add_commands
+from cosim.cli.sweep import MISSING_DASK, add_commands
 from cosim.config.loader import ConfigError, apply_overrides
 from cosim.io.results import check_result, open_dataset, open_radio, read_attrs, read_provenance
 from cosim.sweep import load_sweep, read_table, run_sweep
@@ -177,6 +177,18 @@ def test_invalid_grid_points_are_all_reported_before_anything_runs(
     code, report, err = sweep_cli(capsys, path, "--out", tmp_path / "out")
     assert code == ExitCode.CONFIG and report["status"] == "config_error" and report["errors"] == lines
     assert err.splitlines() == [f"error: {line}" for line in lines] and not (tmp_path / "out").exists()
+
+
+def test_without_dask_the_sweep_exits_8_naming_the_extra(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    """dask.distributed is the ``sweep`` extra: a valid sweep without it exits 8 with the install line, runs nothing."""
+    monkeypatch.setitem(sys.modules, "distributed", None)  # as if not installed: find_spec gives None
+    code, report, err = sweep_cli(capsys, SMOKE_SWEEP, "--out", tmp_path / "out")
+    assert code == ExitCode.MISSING_EXTRA == 8 and report["status"] == "missing_extra"
+    assert err == f"error: {MISSING_DASK}\n" and "pip install -e '.[sweep]'" in err
+    assert not (tmp_path / "out").exists()
+    bad = write_sweep(tmp_path, 'seed = 1\n[grid]\n"radio.loss_probability" = [1.5]\n')
+    assert sweep_cli(capsys, bad, "--out", tmp_path / "out")[0] == ExitCode.CONFIG  # the file is checked first
 
 
 @pytest.mark.parametrize("value", [0, -3, 2**62, 0.1, -1e-300, float("inf"), True, "dual_phase", 'a "q" \\ é',

@@ -7,7 +7,8 @@ a failed write during the run, e.g. disk full: the ``.part`` is kept); 5 not
 a usable result file (missing, directory, empty, not HDF5, truncated or
 damaged, foreign, other schema, incomplete, ``.part``); 6 ``replay`` refused
 an unsafe plan (nothing sent); 7 a flight was aborted (every flying drone
-landed first); 8 cflib is missing (``pip install 'cosim[hw]'``); 130
+landed first); 8 an optional extra is missing (cflib for ``replay``: ``pip install
+'cosim[hw]'``; dask.distributed for ``sweep``: ``pip install -e '.[sweep]'``); 130
 interrupted by Ctrl-C and 143 by SIGTERM (the ``.part`` is kept, marked
 interrupted; a flight lands first).
 """
@@ -28,6 +29,6 @@ class ExitCode(IntEnum):
     BAD_RESULT = 5
     PLAN_REFUSED = 6
     FLIGHT_ABORTED = 7
-    NO_CFLIB = 8
+    MISSING_EXTRA = 8
     INTERRUPTED = 130
     TERMINATED = 143

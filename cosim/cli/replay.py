@@ -42,7 +42,7 @@ from cosim.cli.exits import ExitCode
 
 EXIT_UNSAFE_PLAN = ExitCode.PLAN_REFUSED
 EXIT_FLIGHT_ABORTED = ExitCode.FLIGHT_ABORTED
-EXIT_NO_CFLIB = ExitCode.NO_CFLIB
+EXIT_NO_CFLIB = ExitCode.MISSING_EXTRA
 EPILOG = """exit codes: 0 flown and landed, or a safe dry run; 2 usage; 3 bad envelope file;
 4 the --log file exists or cannot be written; 5 not a usable result; 6 refused, nothing flew (plan,
 battery, supervisor, take-off path); 7 flight aborted (every reachable drone landed; the message names

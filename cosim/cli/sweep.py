@@ -5,13 +5,16 @@ Exit codes (those of :class:`cosim.cli.ExitCode`): 0 every run complete;
 columns say which and why) or the Dask scheduler could not be reached;
 2 usage error; 3 invalid sweep file, base config or grid point (every problem
 listed, nothing run); 4 output problem (directory not writable, or it holds a
-result of another config under a run's name); 130 interrupted (the table is
-written with the unfinished runs ``pending``; rerunning resumes).
+result of another config under a run's name); 8 dask.distributed is not
+installed (the ``sweep`` extra: ``pip install -e '.[sweep]'``; the sweep file is
+checked first); 130 interrupted (the table is written with the unfinished runs
+``pending``; rerunning resumes).
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import sys
 from pathlib import Path
@@ -22,6 +25,8 @@ from cosim.core.messages import one_line
 
 if TYPE_CHECKING:
     from cosim.sweep.execute import SweepResult
+
+MISSING_DASK = "cosim sweep runs on Dask, which is not installed: pip install -e '.[sweep]' (the sweep extra)"
 
 
 def add_commands(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -51,6 +56,8 @@ def sweep_command(args: argparse.Namespace, argv: list[str]) -> ExitCode:
         sweep = load_sweep(args.sweep)
     except ConfigError as exc:
         return _fail(args, ExitCode.CONFIG, exc.lines)
+    if importlib.util.find_spec("distributed") is None:
+        return _fail(args, ExitCode.MISSING_EXTRA, [MISSING_DASK])
     out = args.out if args.out is not None else Path("results") / sweep.name
     try:
         with interrupt.deferring():  # a signal is acted on between two finished runs (cosim.sweep.execute)
