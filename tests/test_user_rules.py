@@ -255,10 +255,10 @@ def test_a_user_rule_runs_in_a_two_worker_sweep(user_dir: Path, tmp_path: Path,
 
 
 def test_every_kernel_that_calls_a_rule_is_compiled_again_with_the_users() -> None:
-    """bound.RULE_CALLERS holds every kernel that calls a rule or a kernel that does, after its callees."""
+    """bound.RULE_CALLERS: each kernel that calls a rule, the slotted protocol or such a kernel, after its callees."""
     from cosim.firmware import bound, kernels, loop_kernels
 
-    reached = {kind.global_name for kind in rules.KINDS.values()}
+    reached = {kind.global_name for kind in rules.KINDS.values()} | set(bound.SLOTTED_PROTOCOL)
     order = [name for _, name in bound.RULE_CALLERS]
     for name in order:
         names = set((vars(kernels) | vars(loop_kernels))[name].py_func.__code__.co_names)

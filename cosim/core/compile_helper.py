@@ -34,7 +34,7 @@ import cosim
 from cosim.config.models import Model, SimConfig
 from cosim.core import interrupt, jit
 from cosim.core.world import World
-from cosim.firmware import kernels, rules
+from cosim.firmware import bound, rules
 
 WAIT_S = 600.0
 """The longest this process waits for the helper before it compiles ``receive`` itself."""
@@ -77,7 +77,7 @@ def start(cfg: SimConfig) -> Helper | None:
     proc.stdin.write(cfg.model_dump_json().encode() + b"\n")
     proc.stdin.flush()  # and kept open: the helper ends when this process does, however it ends (os._exit too)
     helper = Helper(proc)
-    jit.wait_before_loading(kernels.receive, helper.wait)
+    jit.wait_before_loading(_receive(cfg), helper.wait)
     atexit.register(helper.stop)
     return helper
 
@@ -86,18 +86,25 @@ def _pays(cfg: SimConfig) -> bool:
     named = (cfg.firmware.phase_response, cfg.swarming.law, cfg.firmware.desync_rule, cfg.firmware.tx_schedule)
     cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     return (cfg.model == Model.DRONE and jit.COMPILES and cpus > 1
-            and not any(rules.is_qualified(str(name)) for name in named) and not jit.in_disk_cache(kernels.receive))
+            and not any(rules.is_qualified(str(name)) for name in named) and not jit.in_disk_cache(_receive(cfg)))
+
+
+def _receive(cfg: SimConfig) -> Any:
+    """The receive kernel of ``cfg``'s rule set (:func:`cosim.firmware.bound.kernels_for`)."""
+    fw = cfg.firmware
+    rule_set = rules.rule_set(fw.phase_response, cfg.swarming.law, fw.desync_rule, fw.tx_schedule)
+    return bound.kernels_for(rule_set).receive
 
 
 def compile_receive(cfg: SimConfig) -> None:
-    """Build ``cfg``'s world and compile :func:`kernels.receive` for the types both radio paths call it with."""
+    """Build ``cfg``'s world and compile its receive kernel for the types both radio paths call it with."""
     import numba
 
     fw = World(cfg, 0).firmware
     receivers = np.empty(0, dtype=np.int64)  # the delivered receivers (a slice of the loop's scratch row)
     f8, i8 = numba.float64, numba.int64
     # receive(idx, t, t_sent, theta, x, y, sender, pred, est, d, p, s, rearm) (cosim.firmware.kernels.receive)
-    receive: Any = kernels.receive
+    receive = _receive(cfg)
     receive.compile((numba.typeof(receivers), f8, f8, f8, f8, f8, i8, i8, numba.typeof(fw.position_estimate()),
                      numba.typeof(fw.kernel_drones), numba.typeof(fw.params), numba.typeof(fw.kernel_slots),
                      numba.typeof(fw.rearm_buffer)))

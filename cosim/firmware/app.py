@@ -118,7 +118,7 @@ class SwarmFirmware:
         rule_kernels = bound.kernels_for(self.rules)
         self.loop_kernel = rule_kernels.run
         self._receive = _entry(rule_kernels.receive, self.compiled)
-        self._arm_kernel, self._fire = _entry(rule_kernels.arm, self.compiled), _entry(kernels.fire, self.compiled)
+        self._arm_kernel, self._fire = _entry(rule_kernels.arm, self.compiled), _entry(rule_kernels.fire, self.compiled)
         self._own_pulse = _entry(kernels.own_pulse, self.compiled)
         self._pulse_phase = _entry(kernels.pulse_phase, self.compiled)
         self.flight = FlightCommand(cfg, d, position_estimate, self.compiled)

@@ -1,11 +1,13 @@
 """The firmware's kernels compiled with a rule set bound in (:mod:`cosim.firmware.rules`).
 
 The kernels call the rules through module globals (``phase_response``,
-``swarming_law``, ``desync_shift``, ``tx_schedule``: :data:`cosim.firmware.rules.KINDS`).
-For a rule set other than the built-ins, every kernel of :data:`RULE_CALLERS`
-(those that call a rule, and those that call them) is compiled again from its
-own source with the user's functions and the rebound kernels as those globals:
-the rule is called directly (and may be inlined), as a built-in is.
+``swarming_law``, ``desync_shift``, ``tx_schedule``: :data:`cosim.firmware.rules.KINDS`),
+and the slotted protocol through ``slotted_fire`` and ``slotted_hear`` (None in
+the modules). For a rule set that differs from the modules' globals, each kernel
+of :data:`RULE_CALLERS` that names a changed global or a kernel compiled again
+is itself compiled again from its own source with those globals: the rule is
+called directly (and may be inlined), as a built-in is, and a run compiles only
+the rules it uses.
 """
 
 from __future__ import annotations
@@ -15,13 +17,14 @@ import types
 from typing import NamedTuple
 
 from cosim.core.jit import internal, jit
-from cosim.firmware import kernels, loop_kernels
+from cosim.firmware import kernels, loop_kernels, slotted
 from cosim.firmware.rules import KINDS, Rule, RuleSet, source_sha256
 
 RULE_CALLERS = ((kernels, "_couple"), (kernels, "_swarm"), (kernels, "_desync"), (kernels, "arm"),
-                (kernels, "receive"), (loop_kernels, "_arm"), (loop_kernels, "run"))
-"""The kernels compiled again per rule set, each after the kernels it calls."""
-BUILTINS = ("sine", "swarmalator", "midpoint", "")
+                (kernels, "fire"), (kernels, "receive"), (loop_kernels, "_arm"), (loop_kernels, "run"))
+"""The kernels that may be compiled again per rule set, each after the kernels it calls."""
+SLOTTED_PROTOCOL: dict[str, Rule | None] = {"slotted_fire": slotted.fire, "slotted_hear": slotted.hear}
+"""The globals that bind the slotted desync rule (a protocol with state of its own, no user form)."""
 
 
 class Kernels(NamedTuple):
@@ -29,6 +32,7 @@ class Kernels(NamedTuple):
 
     receive: Rule
     arm: Rule
+    fire: Rule
     run: Rule
 
 
@@ -36,23 +40,30 @@ _KERNELS: dict[tuple[str, ...], Kernels] = {}
 
 
 def kernels_for(rules: RuleSet) -> Kernels:
-    """:func:`kernels.receive`, :func:`kernels.arm` and :func:`loop_kernels.run` with ``rules`` bound.
+    """:func:`kernels.receive`, :func:`kernels.arm`, :func:`kernels.fire` and :func:`loop_kernels.run` for ``rules``.
 
-    The built-ins give the modules' own kernels; any other set gets them compiled
-    again, named by a hash of the rules' names and sources (so numba's disk
-    cache keeps one build per rule set, and an edited rule compiles anew).
+    A set the modules' globals already hold gives the modules' own kernels;
+    any other gets those that reach a difference compiled again, named by a
+    hash of the rules' names and sources (so numba's disk cache keeps one build
+    per rule set, and an edited rule compiles anew).
     """
     names = tuple(name for name, _ in rules)
-    if names == BUILTINS:
-        return Kernels(kernels.receive, kernels.arm, loop_kernels.run)
     if names not in _KERNELS:
+        changed = {name: fn for name, fn in _globals(rules).items() if getattr(kernels, name) is not fn}
         tag = hashlib.sha256("".join(n + source_sha256(fn) for n, fn in rules if fn is not None).encode())
-        globals_ = {kind.global_name: fn for kind, (_, fn) in zip(KINDS.values(), rules, strict=True)}
-        rebound: dict[str, Rule] = {}
+        built = {name: getattr(module, name) for module, name in RULE_CALLERS}
         for module, name in RULE_CALLERS:
-            rebound[name] = _rebind(getattr(module, name), tag.hexdigest()[:16], {**globals_, **rebound})
-        _KERNELS[names] = Kernels(rebound["receive"], rebound["arm"], rebound["run"])
+            kernel = getattr(module, name)
+            if changed.keys() & set(getattr(kernel, "py_func", kernel).__code__.co_names):
+                changed[name] = built[name] = _rebind(kernel, tag.hexdigest()[:16], changed)
+        _KERNELS[names] = Kernels(built["receive"], built["arm"], built["fire"], built["run"])
     return _KERNELS[names]
+
+
+def _globals(rules: RuleSet) -> dict[str, Rule | None]:
+    """The kernels' globals that bind ``rules``: one per rule kind, and the slotted protocol's if it is chosen."""
+    names: dict[str, Rule | None] = {kind.global_name: fn for kind, (_, fn) in zip(KINDS.values(), rules, strict=True)}
+    return names | SLOTTED_PROTOCOL if rules.desync[0] == "slotted" else names
 
 
 def _rebind(kernel: Rule, tag: str, names: dict[str, Rule | None]) -> Rule:

@@ -9,7 +9,9 @@ globals ``phase_response``, ``swarming_law``, ``desync_shift`` (the built-ins
 of :mod:`cosim.firmware.coupling`) and ``tx_schedule`` (None: the built-in
 schedules are branches of :func:`arm`, and numba prunes the user's branch);
 :mod:`cosim.firmware.bound` compiles their callers again with a user's rules
-bound in their place.
+bound in their place. The slotted desync protocol is bound the same way
+(``slotted_fire``, ``slotted_hear``: None here, so a run of another rule never
+compiles it).
 """
 
 from __future__ import annotations
@@ -20,7 +22,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cosim.core.jit import jit
-from cosim.firmware import slotted
 from cosim.firmware.coupling import midpoint_shift, sine_response, swarmalator_law
 from cosim.firmware.rules import Rule
 from cosim.firmware.slotted import Slots
@@ -31,6 +32,9 @@ phase_response = sine_response
 swarming_law = swarmalator_law
 desync_shift = midpoint_shift
 tx_schedule: Rule | None = None
+slotted_fire: Rule | None = None
+slotted_hear: Rule | None = None
+UNBOUND_SLOTTED = "the slotted rule's kernels are not bound in (cosim.firmware.bound.kernels_for)"
 
 
 @jit
@@ -142,7 +146,9 @@ def fire(a: int, t: float, u: float, d: Drones, p: Params, s: Slots) -> bool:
     delays can separate them.
     """
     if p.schedule == SLOTTED:
-        return slotted.fire(a, t, s)
+        if slotted_fire is not None:
+            return slotted_fire(a, t, s)
+        raise ValueError(UNBOUND_SLOTTED)
     if p.schedule == PRIMARY:
         theta_t = d.theta_t
         d.theta0[a] += d.omega[a] * (t - theta_t[a]) - TWO_PI
@@ -271,5 +277,7 @@ def receive(idx: NDArray[np.int64], t: float, t_sent: float, theta_j: float, x_j
     if p.schedule == HIDDEN_DESYNC:
         return _desync(idx, t, t_sent, d, p, rearm), 0
     if p.schedule == SLOTTED:
-        return slotted.hear(idx, sender, t_sent, pred, t, s, rearm)
+        if slotted_hear is not None:
+            return slotted_hear(idx, sender, t_sent, pred, t, s, rearm)
+        raise ValueError(UNBOUND_SLOTTED)
     return 0, 0

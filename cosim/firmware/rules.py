@@ -182,9 +182,9 @@ class RuleSet(NamedTuple):
 
 
 def rule_set(phase_response: str, law: str, desync_rule: str, tx_schedule: str) -> RuleSet:
-    """Load the four rules (``slotted`` leaves the midpoint built-in in place: its kernels ignore it)."""
+    """Load the four rules (``slotted`` keeps the midpoint built-in as ``desync_shift``: its kernels ignore it)."""
     phase_response, law, desync_rule, tx_schedule = str(phase_response), str(law), str(desync_rule), str(tx_schedule)
     desync = "midpoint" if desync_rule == "slotted" else desync_rule
     schedule = (tx_schedule, load("firmware.tx_schedule", tx_schedule)) if is_qualified(tx_schedule) else ("", None)
     return RuleSet((phase_response, load("firmware.phase_response", phase_response)),
-                   (law, load("swarming.law", law)), (desync, load("firmware.desync_rule", desync)), schedule)
+                   (law, load("swarming.law", law)), (desync_rule, load("firmware.desync_rule", desync)), schedule)
