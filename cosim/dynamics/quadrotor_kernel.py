@@ -20,6 +20,7 @@ import numpy as np
 
 from cosim.core.jit import jit
 from cosim.core.state import BoolArray, FloatArray
+from cosim.dynamics.cells import neighbours, sort_into_cells
 from cosim.dynamics.quadrotor_state import (
     DEMAND,
     DEMANDS,
@@ -210,16 +211,18 @@ def _control(sw: Swarm, inp: Inputs, sc: Scratch, p: Params) -> None:
 
 @jit
 def pairs(position: np.ndarray, velocity: np.ndarray, z: np.ndarray, live: np.ndarray, dv: np.ndarray,
-           margin: np.ndarray, hits: np.ndarray, dt: float, collide2: float, rotor: float, tan_cone: float,
-           downwash_gain: float, downwash_dv: float) -> int:
+          margin: np.ndarray, hits: np.ndarray, dt: float, collide2: float, rotor: float, tan_cone: float,
+          downwash_gain: float, downwash_dv: float) -> int:
     """Collisions and downwash between live drones: downwash into ``dv``; returns the number of colliding pairs.
 
     Drone j's jet fills a cone of radius ``R(dz) = rotor + dz tan_cone`` at ``dz`` below it; a
     drone inside it is pushed down by ``downwash_gain T_j (rotor / R(dz))^2`` (the jet's momentum
     flux spread over the cone's cross-section), times ``downwash_dv`` (dt / mass) as a velocity change.
-    The pairwise geometry is skipped while no pair can have come within reach since it was last
-    computed: the horizontal gap closes at most at twice the top speed, the jets' reach grows
-    with ``tan_cone`` of that.
+    Each drone looks only at the drones in the cells around its own (:mod:`cosim.dynamics.cells`,
+    side at least four times the reach of collisions and jets), in ascending index. The pairwise
+    geometry is skipped while no pair can have come within reach since it was last computed:
+    the horizontal gap closes at most at twice the top speed, the jets' reach grows with
+    ``tan_cone`` of that.
 
     ``margin`` (1,) is the lower bound on the gap to any reach (carried between
     steps); ``hits`` (n (n - 1) / 2, 2) receives the colliding pairs (i < j) in
@@ -235,14 +238,17 @@ def pairs(position: np.ndarray, velocity: np.ndarray, z: np.ndarray, live: np.nd
     margin[0] -= 2.0 * (1.0 + tan_cone) * (top_speed * math.sqrt(3.0)) * dt
     if margin[0] > 0.0:
         return 0
-    near2 = math.inf
+    cone = rotor + max(z_high - z_low, 0.0) * tan_cone
+    reach = max(cone if downwash_gain > 0.0 else 0.0, math.sqrt(collide2))
+    grid = sort_into_cells(position[:, 0], position[:, 1], live, 4.0 * reach)
+    near = np.empty(n, dtype=np.int64)
+    near2 = 0.25 * grid[2] * grid[2]  # no pair outside the cells around a drone is closer than half the side
     count = 0
     for i in range(n):
         if not live[i]:
             continue
-        for j in range(n):
-            if j == i or not live[j]:
-                continue
+        for at in range(neighbours(i, grid, near)):
+            j = near[at]
             dx, dy = position[j, 0] - position[i, 0], position[j, 1] - position[i, 1]
             dxy2 = dx * dx + dy * dy
             near2 = min(near2, dxy2)
@@ -250,22 +256,22 @@ def pairs(position: np.ndarray, velocity: np.ndarray, z: np.ndarray, live: np.nd
             if j > i and dxy2 + dz * dz < collide2:
                 hits[count, 0], hits[count, 1] = i, j
                 count += 1
-    cone = rotor + max(z_high - z_low, 0.0) * tan_cone
     if downwash_gain > 0.0 and near2 < cone * cone:
         for i in range(n):
             if not live[i]:
                 continue
             acc = 0.0
-            for j in range(n):
+            for at in range(neighbours(i, grid, near)):
+                j = near[at]
                 dz = position[j, 2] - position[i, 2]
-                if j == i or not live[j] or not dz > 0.0:
+                if not dz > 0.0:
                     continue
                 dx, dy = position[j, 0] - position[i, 0], position[j, 1] - position[i, 1]
                 radius = rotor + dz * tan_cone
                 if dx * dx + dy * dy < radius * radius:
                     acc += (rotor / radius) ** 2 * (z[j, F0] + z[j, F0 + 1] + z[j, F0 + 2] + z[j, F0 + 3])
             dv[i, 2] -= downwash_gain * acc * downwash_dv
-    margin[0] = math.sqrt(near2) - max(cone if downwash_gain > 0.0 else 0.0, math.sqrt(collide2))
+    margin[0] = math.sqrt(near2) - reach
     return count
 
 

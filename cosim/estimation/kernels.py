@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 
 from cosim.core.jit import jit
 from cosim.core.state import BoolArray, FloatArray
+from cosim.dynamics.cells import Grid, neighbours, sort_into_cells
 from cosim.estimation.filter_kernels import imu_sample, joint_update, predict
 
 IntArray = NDArray[np.int64]
@@ -155,7 +156,13 @@ def visible(position: FloatArray, R: FloatArray, flying: BoolArray, present: Boo
             station_position: FloatArray, station_rotation: FloatArray, half_hfov: float, half_vfov: float,
             occluder_radius: float) -> BoolArray:
     """Which flying drones see the station: deck facing it, in its field of view, no present drone
-    (a sphere of ``occluder_radius``, m; 0: none) on the line of sight; (n,) bool."""
+    (a sphere of ``occluder_radius``, m; 0: none) on the line of sight; (n,) bool.
+
+    A drone j within ``r`` of the line of sight to drone i, in front of i, is seen from the
+    station less than ``asin(r / |v_j|)`` (< 90 degrees) away from i, so their unit directions differ
+    by less than ``sqrt(2) r / |v_j|`` along each axis: only the drones in the cells around i's
+    (:mod:`cosim.dynamics.cells`, twice that side, over the directions' rotor-frame y and z) are tested.
+    """
     n = position.shape[0]
     out = np.zeros(n, dtype=np.bool_)
     v = np.empty((n, 3))
@@ -165,6 +172,8 @@ def visible(position: FloatArray, R: FloatArray, flying: BoolArray, present: Boo
             v[i, k] = position[i, k] - station_position[k]
         d[i] = math.sqrt(v[i, 0] * v[i, 0] + v[i, 1] * v[i, 1] + v[i, 2] * v[i, 2])
     rr = occluder_radius * occluder_radius
+    grid = _directions(v, d, flying, present, station_rotation, occluder_radius)
+    near = np.empty(n, dtype=np.int64)
     for i in range(n):
         if not flying[i]:
             continue
@@ -177,8 +186,9 @@ def visible(position: FloatArray, R: FloatArray, flying: BoolArray, present: Boo
             continue
         blocked = False
         if occluder_radius > 0.0:
-            for j in range(n):
-                if j == i or not present[j]:
+            for at in range(neighbours(i, grid, near)):
+                j = near[at]
+                if not present[j]:
                     continue
                 along = (v[i, 0] * v[j, 0] + v[i, 1] * v[j, 1] + v[i, 2] * v[j, 2]) / d[i]
                 if along > 0.0 and along < d[i] and d[j] * d[j] - along * along < rr:
@@ -186,6 +196,26 @@ def visible(position: FloatArray, R: FloatArray, flying: BoolArray, present: Boo
                     break
         out[i] = not blocked
     return out
+
+
+@jit
+def _directions(v: FloatArray, d: FloatArray, flying: BoolArray, present: BoolArray, station_rotation: FloatArray,
+                occluder_radius: float) -> Grid:
+    """The cells of the drones' unit directions from the station (``v`` (n, 3), ``d`` (n,)), its frame's y, z."""
+    n = v.shape[0]
+    d_min = math.inf
+    for j in range(n):
+        if present[j]:
+            d_min = min(d_min, d[j])
+    u = np.zeros((n, 2))
+    use = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        use[i] = (flying[i] or present[i]) and occluder_radius > 0.0
+        if use[i] and d[i] > 0.0:
+            for a in range(2):
+                u[i, a] = (v[i, 0] * station_rotation[0, 1 + a] + v[i, 1] * station_rotation[1, 1 + a]
+                           + v[i, 2] * station_rotation[2, 1 + a]) / d[i]
+    return sort_into_cells(u[:, 0], u[:, 1], use, 2.0 * math.sqrt(2.0) * occluder_radius / max(d_min, 1e-300))
 
 
 @jit
