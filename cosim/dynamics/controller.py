@@ -153,6 +153,7 @@ class TickMaps:
 
     first : (width, width) the reset.
     tick : (width, width) one tick, once the saturated motor commands are in ``f_cmd``.
+    off : (width, width) the reset and all ``ticks`` ticks with the motor commands zero (motors off).
     demand : (width, 4) one tick's thrust setpoint and torques before saturation (:func:`controller_tick`).
     step, demands : the reset and all ``ticks`` free ticks (width, width), and every tick's
         demand on the way (width, 4 ticks).
@@ -165,6 +166,7 @@ class TickMaps:
 
     first: FloatArray
     tick: FloatArray
+    off: FloatArray
     demand: FloatArray
     step: FloatArray
     demands: FloatArray
@@ -187,11 +189,14 @@ class TickMaps:
         load = np.eye(layout.width)  # z @ load puts the unsaturated commands into f_cmd
         load[:, layout.f_cmd] = demand @ mixer.T
         free = load @ tick
+        silent = np.eye(layout.width)  # z @ silent zeroes the commands in f_cmd
+        silent[layout.f_cmd, layout.f_cmd] = 0.0
+        off = first @ np.linalg.matrix_power(silent @ tick, ticks)
         powers = [np.eye(layout.width)]
         for _ in range(ticks):
             powers.append(powers[-1] @ free)
         rest_demands = [np.concatenate([p @ demand for p in powers[:max(r, 1)]], axis=1) for r in range(ticks + 1)]
-        return cls(first, tick, demand, first @ powers[ticks], first @ rest_demands[ticks],
+        return cls(first, tick, off, demand, first @ powers[ticks], first @ rest_demands[ticks],
                    tuple(powers), tuple(rest_demands), np.ascontiguousarray(mixer.T),
                    np.asarray(cfg.rate_output_limit_n_m, dtype=float),
                    cfg.power_distribution == PowerDistribution.CAP, layout.f_cmd, ticks)

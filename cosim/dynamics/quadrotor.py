@@ -100,7 +100,8 @@ class QuadrotorDynamics:
         self._inputs = Inputs(np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 4)), level, off,
                               frozen, live, np.zeros(n))
         self._scratch = Scratch(np.zeros((n, 3, 3)), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)),
-                                np.zeros((n * (n - 1) // 2, 2), dtype=np.int64))
+                                np.zeros((n * (n - 1) // 2, 2), dtype=np.int64), np.zeros(n, dtype=bool),
+                                np.zeros(n, dtype=bool))
         self.params = self._params()
         kernel_params = params_struct(self.params) if self.compiled else self.params
         self._step = Bound(step, (self._swarm, self._inputs, self._scratch, kernel_params), self.compiled)
@@ -179,7 +180,7 @@ class QuadrotorDynamics:
             ki=np.diag(g.velocity[3:]).copy(), out_low=g.output_low, out_high=g.output_high,
             thrust_base=g.thrust_base,
             gyro_coef=np.array([forms[5, 0], forms[6, 1], forms[1, 2]]),  # (1, 2), (2, 0), (0, 1) of omega omega^T
-            squares=sparse_rows([m.step, m.first, m.tick, *m.rest[1:]]),
+            squares=sparse_rows([m.step, m.first, m.tick, m.off, *m.rest[1:]]),
             demands=sparse_rows([m.demands, m.demand, *m.rest_demands[1:]]), mixer_t=m.mixer_t,
             torque_limit=m.torque_limit, cap=m.cap, ticks=m.ticks, i_low=g.integrator_low, i_high=g.integrator_high,
             inv_dt_mass=1.0 / (dt * af.mass), inv_mass=1.0 / af.mass, drag_dv=af.drag * (dt / af.mass),
@@ -187,10 +188,10 @@ class QuadrotorDynamics:
             collide2=(2.0 * cfg.quadrotor.rotor_radius_m) ** 2, rotor=cfg.quadrotor.rotor_radius_m,
             tan_cone=float(np.tan(cfg.disturbances.downwash_half_angle_rad)),
             downwash_gain=cfg.disturbances.downwash_gain, downwash_dv=dt / af.mass,
-            cos_flip=self._cos_flip)
+            cos_flip=self._cos_flip, crash_speed=cfg.quadrotor.crash_speed_m_s)
 
     def _finish(self, plan: Plan, below: bool, flipped: bool) -> None:
-        """Ground contact and flips after the step (if any drone is ``below`` the floor or ``flipped``); count it."""
+        """Ground contact and flips after the step (an uncrashed drone ``below`` the floor, a live one ``flipped``)."""
         s = self.state
         if below:
             self._ground(plan)
@@ -223,17 +224,13 @@ class QuadrotorDynamics:
             self._crash(int(i), "flip")
 
     def _ground(self, plan: Plan) -> None:
-        """The floor stops whatever reaches it; hitting it too fast is a crash; landed drones cut motors."""
-        s = self.state
-        on = np.flatnonzero(s.position[:, 2] < 0.0)
-        for i in on[(-s.velocity[on, 2] > self.cfg.quadrotor.crash_speed_m_s) & plan.live[on]]:
+        """After the kernel stopped what reached the floor: too fast is a crash; upright drones level, landed cut."""
+        on = np.flatnonzero(self._scratch.below)
+        for i in np.flatnonzero(self._scratch.impact):
             self._crash(int(i), "ground_impact")
-        s.position[on, 2] = 0.0
-        s.velocity[on] = 0.0
-        s.body_rate[on] = 0.0
-        self.z[on, _Z.omega] = 0.0
         upright = on[~self.crashed[on]]
-        s.attitude[upright] = level_with_yaw(s.attitude[upright])
+        if upright.size:
+            self.state.attitude[upright] = level_with_yaw(self.state.attitude[upright])
         landing = on[plan.land[on]]
         if landing.size:
             self.landed[landing] = True

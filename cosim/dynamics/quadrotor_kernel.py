@@ -25,6 +25,7 @@ from cosim.dynamics.quadrotor_state import (
     DEMAND,
     DEMANDS,
     FIRST,
+    OFF,
     REST,
     REST_DEMANDS,
     STEP,
@@ -197,7 +198,10 @@ def _control(sw: Swarm, inp: Inputs, sc: Scratch, p: Params) -> None:
         zi[GYRO0], zi[GYRO0 + 1], zi[GYRO0 + 2] = g[0] * w1 * w2, g[1] * w2 * w0, g[2] * w0 * w1
         for m in range(4):
             zi[F0 + m] += zi[F0 + m] * inp.motor_noise[i, m]
-        _advance_ticks(zi, p, inp.f_high[i], buf, u, f)
+        if inp.off[i]:  # every tick's motor commands are zero: one product
+            _times(zi, p.squares, OFF, buf)
+        else:
+            _advance_ticks(zi, p, inp.f_high[i], buf, u, f)
         for k in range(N_INTEGRATORS):
             zi[I_ATT0 + k] = min(max(zi[I_ATT0 + k], p.i_low[k]), p.i_high[k])
         impulse = zi[IMPULSE]
@@ -285,8 +289,9 @@ def step(sw: Swarm, inp: Inputs, sc: Scratch, p: Params) -> tuple[int, bool, boo
 
     Returns
     -------
-    The number of colliding pairs (in ``sc.hits``); whether any drone is below the floor;
-    whether any drone started the step tilted past ``acos(p.cos_flip)``.
+    The number of colliding pairs (in ``sc.hits``); whether a drone that is not crashed (live or
+    frozen) reached the floor (:func:`_floor` marks them in ``sc.below``, the live ones that hit it
+    too fast in ``sc.impact``); whether any live drone started the step tilted past ``acos(p.cos_flip)``.
     """
     n = sw.z.shape[0]
     for i in range(n):
@@ -303,11 +308,33 @@ def step(sw: Swarm, inp: Inputs, sc: Scratch, p: Params) -> tuple[int, bool, boo
             sw.z[i, :CONTROLLER_STOP] = 0.0
             sw.pid[i, :] = 0.0
     _integrate(sw, inp.frozen, sc.dv, p.dt)
-    below, flipped = False, False
+    flipped = False
     for i in range(n):
-        below = below or sw.position[i, 2] < 0.0
-        flipped = flipped or sc.R0[i, 2, 2] < p.cos_flip
-    return count, below, flipped
+        flipped = flipped or (inp.live[i] and sc.R0[i, 2, 2] < p.cos_flip)
+    return count, _floor(sw, inp, sc, p.crash_speed), flipped
+
+
+@jit
+def _floor(sw: Swarm, inp: Inputs, sc: Scratch, crash_speed: float) -> bool:
+    """The floor stops whatever reached it (position on it, velocity and body rates zero), in place.
+
+    Marks those drones in ``sc.below`` and the live ones among them faster down than
+    ``crash_speed`` (m/s) in ``sc.impact``; returns whether any of them is live or frozen (the
+    caller then levels the upright ones, crashes the impacts and lands the landing ones).
+    """
+    z = sw.z
+    uncrashed = False
+    for i in range(z.shape[0]):
+        sc.below[i] = sw.position[i, 2] < 0.0
+        sc.impact[i] = sc.below[i] and inp.live[i] and -sw.velocity[i, 2] > crash_speed
+        if sc.below[i]:
+            uncrashed = uncrashed or inp.live[i] or inp.frozen[i]
+            sw.position[i, 2] = 0.0
+            for k in range(3):
+                sw.velocity[i, k] = 0.0
+                sw.body_rate[i, k] = 0.0
+                z[i, OMEGA0 + k] = 0.0
+    return uncrashed
 
 
 @jit

@@ -65,13 +65,16 @@ class Inputs(NamedTuple):
 
 class Scratch(NamedTuple):
     """Buffers a step fills: ``R0`` (n, 3, 3) step-start attitude, ``angles`` (n, 3) its roll, pitch, yaw,
-    ``dv`` (n, 3) and ``wind`` (n, 3), m/s; ``hits`` (n (n - 1) / 2, 2) the colliding pairs (i < j)."""
+    ``dv`` (n, 3) and ``wind`` (n, 3), m/s; ``hits`` (n (n - 1) / 2, 2) the colliding pairs (i < j);
+    ``below`` (n,) the drones that reached the floor, ``impact`` (n,) the live ones among them too fast."""
 
     R0: FloatArray
     angles: FloatArray
     dv: FloatArray
     wind: FloatArray
     hits: IntArray
+    below: BoolArray
+    impact: BoolArray
 
 
 class Params(NamedTuple):
@@ -104,6 +107,7 @@ class Params(NamedTuple):
     downwash_gain: float
     downwash_dv: float
     cos_flip: float
+    crash_speed: float
 
 
 def params_struct(p: Params) -> Params:
@@ -133,7 +137,7 @@ if COMPILES:
 
 
 # Indices into the stacks of :func:`sparse_rows`: the fast-state maps, then the demand (thrust, torque) maps.
-STEP, FIRST, TICK, REST = 0, 1, 2, 2  # rest[r] (r = 1 .. ticks) is entry REST + r
+STEP, FIRST, TICK, OFF, REST = 0, 1, 2, 3, 3  # rest[r] (r = 1 .. ticks) is entry REST + r
 DEMANDS, DEMAND, REST_DEMANDS = 0, 1, 1  # rest_demands[r] is entry REST_DEMANDS + r
 
 
