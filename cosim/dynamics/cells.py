@@ -1,8 +1,9 @@
 """Near neighbours in the plane by square cells: who can be within a distance of whom, in O(n).
 
 :func:`sort_into_cells` files the used points by the square cell they fall in (a counting
-sort, stable: each cell lists its points in ascending index); :func:`neighbours` lists, in
-ascending index, every used point of the 3 x 3 cells around a point's own. Any used point
+sort, stable: each cell lists its points in ascending index); :func:`neighbours` lists every
+used point of the 3 x 3 cells around a point's own, and :func:`ascending` sorts what a caller
+keeps of them where the order of a sum must not depend on the cells. Any used point
 closer to it than the cell side along both axes is among them, and any point not among
 them is at least one cell side away along one axis. The pair loops of the quadrotor step
 (:func:`cosim.dynamics.quadrotor_kernel.pairs`) and the Lighthouse occlusion test
@@ -67,9 +68,9 @@ def sort_into_cells(x: FloatArray, y: FloatArray, use: BoolArray, side_min: floa
 
 @jit
 def neighbours(i: int, grid: Grid, out: np.ndarray) -> int:
-    """The used points other than ``i`` in the 3 x 3 cells around used point ``i``'s, into ``out``, ascending.
+    """The used points other than ``i`` in the 3 x 3 cells around used point ``i``'s, into ``out`` (n,) int64.
 
-    Returns how many; ``out`` (n,) int64 is filled from the front.
+    Returns how many; cell by cell, each cell's in ascending index (:func:`ascending` sorts a selection).
     """
     _, _, _, nx, ny, cell, order, start = grid
     cx, cy = cell[i] % nx, cell[i] // nx
@@ -78,13 +79,19 @@ def neighbours(i: int, grid: Grid, out: np.ndarray) -> int:
         for gx in range(max(cx - 1, 0), min(cx + 2, nx)):
             c = gx + nx * gy
             for at in range(start[c], start[c + 1]):
-                j = order[at]
-                if j == i:
-                    continue
-                hole = k  # insertion into the sorted prefix (the cells' lists are short)
-                while hole > 0 and out[hole - 1] > j:
-                    out[hole] = out[hole - 1]
-                    hole -= 1
-                out[hole] = j
-                k += 1
+                if order[at] != i:
+                    out[k] = order[at]
+                    k += 1
     return k
+
+
+@jit
+def ascending(a: np.ndarray, k: int) -> None:
+    """Sort ``a[:k]`` in place, ascending (insertion sort: for the few points a caller kept of its neighbours)."""
+    for at in range(1, k):
+        v = a[at]
+        hole = at
+        while hole > 0 and a[hole - 1] > v:
+            a[hole] = a[hole - 1]
+            hole -= 1
+        a[hole] = v

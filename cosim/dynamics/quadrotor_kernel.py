@@ -20,7 +20,7 @@ import numpy as np
 
 from cosim.core.jit import jit
 from cosim.core.state import BoolArray, FloatArray
-from cosim.dynamics.cells import neighbours, sort_into_cells
+from cosim.dynamics.cells import Grid, ascending, neighbours, sort_into_cells
 from cosim.dynamics.quadrotor_state import (
     DEMAND,
     DEMANDS,
@@ -223,7 +223,7 @@ def pairs(position: np.ndarray, velocity: np.ndarray, z: np.ndarray, live: np.nd
     drone inside it is pushed down by ``downwash_gain T_j (rotor / R(dz))^2`` (the jet's momentum
     flux spread over the cone's cross-section), times ``downwash_dv`` (dt / mass) as a velocity change.
     Each drone looks only at the drones in the cells around its own (:mod:`cosim.dynamics.cells`,
-    side at least four times the reach of collisions and jets), in ascending index. The pairwise
+    side at least three times the reach of collisions and jets), in ascending index. The pairwise
     geometry is skipped while no pair can have come within reach since it was last computed:
     the horizontal gap closes at most at twice the top speed, the jets' reach grows with
     ``tan_cone`` of that.
@@ -244,13 +244,15 @@ def pairs(position: np.ndarray, velocity: np.ndarray, z: np.ndarray, live: np.nd
         return 0
     cone = rotor + max(z_high - z_low, 0.0) * tan_cone
     reach = max(cone if downwash_gain > 0.0 else 0.0, math.sqrt(collide2))
-    grid = sort_into_cells(position[:, 0], position[:, 1], live, 4.0 * reach)
+    grid = sort_into_cells(position[:, 0], position[:, 1], live, 3.0 * reach)
     near = np.empty(n, dtype=np.int64)
-    near2 = 0.25 * grid[2] * grid[2]  # no pair outside the cells around a drone is closer than half the side
+    kept = np.empty(n, dtype=np.int64)
+    near2 = 0.25 * grid[2] * grid[2]  # no pair outside the cells around a drone is within half their side
     count = 0
     for i in range(n):
         if not live[i]:
             continue
+        k = 0
         for at in range(neighbours(i, grid, near)):
             j = near[at]
             dx, dy = position[j, 0] - position[i, 0], position[j, 1] - position[i, 1]
@@ -258,25 +260,45 @@ def pairs(position: np.ndarray, velocity: np.ndarray, z: np.ndarray, live: np.nd
             near2 = min(near2, dxy2)
             dz = position[j, 2] - position[i, 2]
             if j > i and dxy2 + dz * dz < collide2:
-                hits[count, 0], hits[count, 1] = i, j
-                count += 1
+                kept[k] = j
+                k += 1
+        ascending(kept, k)
+        for at in range(k):
+            hits[count, 0], hits[count, 1] = i, kept[at]
+            count += 1
     if downwash_gain > 0.0 and near2 < cone * cone:
         for i in range(n):
-            if not live[i]:
-                continue
-            acc = 0.0
-            for at in range(neighbours(i, grid, near)):
-                j = near[at]
-                dz = position[j, 2] - position[i, 2]
-                if not dz > 0.0:
-                    continue
-                dx, dy = position[j, 0] - position[i, 0], position[j, 1] - position[i, 1]
-                radius = rotor + dz * tan_cone
-                if dx * dx + dy * dy < radius * radius:
-                    acc += (rotor / radius) ** 2 * (z[j, F0] + z[j, F0 + 1] + z[j, F0 + 2] + z[j, F0 + 3])
-            dv[i, 2] -= downwash_gain * acc * downwash_dv
+            if live[i]:
+                dv[i, 2] -= downwash_gain * _jets(i, position, z, grid, near, kept, rotor, tan_cone) * downwash_dv
     margin[0] = math.sqrt(near2) - reach
     return count
+
+
+@jit
+def _jets(i: int, position: FloatArray, z: FloatArray, grid: Grid, near: np.ndarray, kept: np.ndarray, rotor: float,
+          tan_cone: float) -> float:
+    """The sum of ``T_j (rotor / R(dz))^2`` over the live drones j whose jet cone holds drone ``i``, in ascending j.
+
+    ``near`` and ``kept`` (n,) are scratch.
+    """
+    k = 0
+    for at in range(neighbours(i, grid, near)):
+        j = near[at]
+        dz = position[j, 2] - position[i, 2]
+        if not dz > 0.0:
+            continue
+        dx, dy = position[j, 0] - position[i, 0], position[j, 1] - position[i, 1]
+        radius = rotor + dz * tan_cone
+        if dx * dx + dy * dy < radius * radius:
+            kept[k] = j
+            k += 1
+    ascending(kept, k)
+    acc = 0.0
+    for at in range(k):
+        j = kept[at]
+        radius = rotor + (position[j, 2] - position[i, 2]) * tan_cone
+        acc += (rotor / radius) ** 2 * (z[j, F0] + z[j, F0 + 1] + z[j, F0 + 2] + z[j, F0 + 3])
+    return acc
 
 
 @jit

@@ -159,9 +159,10 @@ def visible(position: FloatArray, R: FloatArray, flying: BoolArray, present: Boo
     (a sphere of ``occluder_radius``, m; 0: none) on the line of sight; (n,) bool.
 
     A drone j within ``r`` of the line of sight to drone i, in front of i, is seen from the
-    station less than ``asin(r / |v_j|)`` (< 90 degrees) away from i, so their unit directions differ
-    by less than ``sqrt(2) r / |v_j|`` along each axis: only the drones in the cells around i's
-    (:mod:`cosim.dynamics.cells`, twice that side, over the directions' rotor-frame y and z) are tested.
+    station an angle ``theta < asin(r / |v_j|)`` away from i, so their unit directions differ by
+    ``2 sin(theta / 2) = sin(theta) / cos(theta / 2)`` or less along each axis: only the drones in the
+    cells around i's (:mod:`cosim.dynamics.cells`, that bound for the nearest drone plus 0.1 % for
+    the side, over the directions' rotor-frame y and z) are tested.
     """
     n = position.shape[0]
     out = np.zeros(n, dtype=np.bool_)
@@ -215,7 +216,8 @@ def _directions(v: FloatArray, d: FloatArray, flying: BoolArray, present: BoolAr
             for a in range(2):
                 u[i, a] = (v[i, 0] * station_rotation[0, 1 + a] + v[i, 1] * station_rotation[1, 1 + a]
                            + v[i, 2] * station_rotation[2, 1 + a]) / d[i]
-    return sort_into_cells(u[:, 0], u[:, 1], use, 2.0 * math.sqrt(2.0) * occluder_radius / max(d_min, 1e-300))
+    sin_max = min(occluder_radius / max(d_min, 1e-300), 1.0)  # of the widest angle a blocker can be off the line
+    return sort_into_cells(u[:, 0], u[:, 1], use, 1.001 * sin_max / math.cos(0.5 * math.asin(sin_max)))
 
 
 @jit
