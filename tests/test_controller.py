@@ -9,10 +9,11 @@ import pytest
 
 from cosim.config.flight import ControllerConfig, DisturbanceConfig, PowerDistribution, QuadrotorConfig
 from cosim.config.models import DynamicsConfig, DynamicsKind, FailMode
+from cosim.core.jit import interpreted
 from cosim.core.state import Status, SwarmState
 from cosim.dynamics.controller import Gains, Watchdog, controller_tick, watchdog_phase
 from cosim.dynamics.quadrotor import QuadrotorDynamics
-from cosim.dynamics.quadrotor_kernel import motor_commands, velocity_pid
+from cosim.dynamics.quadrotor_kernel import _advance_ticks, motor_commands, velocity_pid
 from cosim.dynamics.quadrotor_state import Params
 from cosim.dynamics.rigid_body import LAYOUT, Airframe, euler_zyx
 from cosim.estimation.truth import TruthEstimator
@@ -79,6 +80,20 @@ def test_tick_matrices_equal_the_textbook_pid() -> None:
     np.testing.assert_allclose(new[:, L.i_rate], i_rate, rtol=1e-12)
     np.testing.assert_allclose(new[:, L.e_prev], e, rtol=1e-12)
     np.testing.assert_allclose(new[:, L.rate_err_prev], r, rtol=1e-12)
+
+
+def test_motors_off_map_is_the_ticks_with_zero_commands() -> None:
+    """``TickMaps.off`` (one product) gives the fast state of the saturated tick-by-tick path at a zero motor limit."""
+    dyn = QuadrotorDynamics(DynamicsConfig(model=DynamicsKind.QUADROTOR), SwarmState.empty(1), 1, print)
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        z = rng.normal(size=LAYOUT.width) * 0.1
+        z[LAYOUT.f] = rng.uniform(0.02, 0.1, 4)  # spinning motors, to spin down
+        ticked = z.copy()
+        scratch = np.empty(LAYOUT.width), np.empty(4 * dyn.maps.ticks), np.empty(4)
+        interpreted(_advance_ticks)(ticked, dyn.params, 0.0, *scratch)
+        assert np.all(ticked[LAYOUT.f_cmd] == 0.0) and np.all(ticked[LAYOUT.f] < z[LAYOUT.f])
+        np.testing.assert_allclose(z @ dyn.maps.off, ticked, rtol=1e-12, atol=1e-15)
 
 
 def _params(**update: object) -> Params:
