@@ -36,7 +36,7 @@ FULL_CONFIG = "configs/n5_quincunx_quadrotor.toml"
 SWARM_CONFIG = "configs/range_limited_n100.toml"
 NODES = (5, 50, 200)
 SWARM_NODES, SWARM_NODES_QUICK = (5, 20, 50, 100, 300, 1000), (5, 20, 100)
-FULL_NODES, FULL_NODES_QUICK = (16, 100), (16,)
+FULL_NODES, FULL_NODES_QUICK = ((16, 60.0), (100, 60.0), (1000, 10.0)), ((16, 10.0),)  # (N, simulated s)
 SWARM_SIM_S, QUICK_SIM_S = 60.0, 10.0
 DENSITY_PER_M2 = 1e-4  # range-limited swarms: ~10 drones within the 177 m range, at every N
 ONE_DOMAIN_BOX_M = 30.0  # every pair in range
@@ -78,12 +78,11 @@ def plan(quick: bool, sim_s: float, seed: int) -> list[Case]:
 
 
 def full_fidelity_cases(quick: bool) -> list[Case]:
-    """Quadrotor + Lighthouse EKF + radio: the n5 config (pipeline and world), then grids of 16 and 100 (world)."""
+    """Quadrotor + Lighthouse EKF + radio: the n5 config (pipeline and world), then grids of 16, 100, 1000 (world)."""
     ekf = ("--set", "estimator.model=lighthouse_ekf")
     cases = [Case({"scenario": f"full fidelity {part}"}, (part, "--config", FULL_CONFIG, *ekf, "--label",
                                                           f"full fidelity {part}")) for part in ("pipeline", "world")]
-    duration = QUICK_SIM_S if quick else 60.0
-    for n in FULL_NODES_QUICK if quick else FULL_NODES:
+    for n, duration in FULL_NODES_QUICK if quick else FULL_NODES:
         sets = ("formation.kind=grid", f"formation.count={n}", f"duration_s={duration}", "takeoff.landing_s=0")
         argv = ("world", "--config", FULL_CONFIG, *ekf, "--label", "full fidelity world",
                 *(x for s in sets for x in ("--set", s)))

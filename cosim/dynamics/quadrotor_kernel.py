@@ -44,6 +44,7 @@ E0, I_ATT0, OMEGA0, F0, PHI0 = LAYOUT.e.start, LAYOUT.i_att.start, LAYOUT.omega.
 S0, IMPULSE, THRUST_SP, GYRO0, F_CMD0 = LAYOUT.s.start, LAYOUT.impulse.start, LAYOUT.thrust_sp.start, \
     LAYOUT.gyro.start, LAYOUT.f_cmd.start
 N_INTEGRATORS = LAYOUT.integrators.stop - LAYOUT.integrators.start
+JET_BAND_M = 1.0  # pairs: jets from up to this far above a drone are found among its cells, higher ones by height
 CONTROLLER_STOP = LAYOUT.i_rate.stop  # errors, previous errors and integrators: what motors-off drones forget
 
 
@@ -222,11 +223,12 @@ def pairs(position: np.ndarray, velocity: np.ndarray, z: np.ndarray, live: np.nd
     Drone j's jet fills a cone of radius ``R(dz) = rotor + dz tan_cone`` at ``dz`` below it; a
     drone inside it is pushed down by ``downwash_gain T_j (rotor / R(dz))^2`` (the jet's momentum
     flux spread over the cone's cross-section), times ``downwash_dv`` (dt / mass) as a velocity change.
-    Each drone looks only at the drones in the cells around its own (:mod:`cosim.dynamics.cells`,
-    side at least three times the reach of collisions and jets), in ascending index. The pairwise
-    geometry is skipped while no pair can have come within reach since it was last computed:
-    the horizontal gap closes at most at twice the top speed, the jets' reach grows with
-    ``tan_cone`` of that.
+    Each drone looks at the drones in the cells around its own (:mod:`cosim.dynamics.cells`, side
+    three times the reach of collisions and of jets from up to ``JET_BAND_M`` above) and, for the
+    jets, at the drones higher than that above it (by height order); each sum runs in ascending
+    index. The pairwise geometry is skipped while no pair can have come within reach since it
+    was last computed: the horizontal gap closes at most at twice the top speed, the jets' reach
+    grows with ``tan_cone`` of that.
 
     ``margin`` (1,) is the lower bound on the gap to any reach (carried between
     steps); ``hits`` (n (n - 1) / 2, 2) receives the colliding pairs (i < j) in
@@ -244,7 +246,8 @@ def pairs(position: np.ndarray, velocity: np.ndarray, z: np.ndarray, live: np.nd
         return 0
     cone = rotor + max(z_high - z_low, 0.0) * tan_cone
     reach = max(cone if downwash_gain > 0.0 else 0.0, math.sqrt(collide2))
-    grid = sort_into_cells(position[:, 0], position[:, 1], live, 3.0 * reach)
+    band = min(cone, rotor + JET_BAND_M * tan_cone) if downwash_gain > 0.0 else 0.0
+    grid = sort_into_cells(position[:, 0], position[:, 1], live, 3.0 * max(band, math.sqrt(collide2)))
     near = np.empty(n, dtype=np.int64)
     kept = np.empty(n, dtype=np.int64)
     near2 = 0.25 * grid[2] * grid[2]  # no pair outside the cells around a drone is within half their side
@@ -267,29 +270,35 @@ def pairs(position: np.ndarray, velocity: np.ndarray, z: np.ndarray, live: np.nd
             hits[count, 0], hits[count, 1] = i, kept[at]
             count += 1
     if downwash_gain > 0.0 and near2 < cone * cone:
+        by_height = np.argsort(position[:, 2])
+        heights = position[by_height, 2]
         for i in range(n):
             if live[i]:
-                dv[i, 2] -= downwash_gain * _jets(i, position, z, grid, near, kept, rotor, tan_cone) * downwash_dv
+                dv[i, 2] -= downwash_gain * _jets(i, position, z, live, grid, by_height, heights, near, kept, rotor,
+                                                  tan_cone) * downwash_dv
     margin[0] = math.sqrt(near2) - reach
     return count
 
 
 @jit
-def _jets(i: int, position: FloatArray, z: FloatArray, grid: Grid, near: np.ndarray, kept: np.ndarray, rotor: float,
-          tan_cone: float) -> float:
+def _jets(i: int, position: FloatArray, z: FloatArray, live: BoolArray, grid: Grid, by_height: np.ndarray,
+          heights: FloatArray, near: np.ndarray, kept: np.ndarray, rotor: float, tan_cone: float) -> float:
     """The sum of ``T_j (rotor / R(dz))^2`` over the live drones j whose jet cone holds drone ``i``, in ascending j.
 
-    ``near`` and ``kept`` (n,) are scratch.
+    Those up to ``JET_BAND_M`` above i are among its cells' (``grid``), those higher among the last
+    of ``by_height`` (the drones by height, ``heights`` theirs). ``near`` and ``kept`` (n,) are scratch.
     """
     k = 0
     for at in range(neighbours(i, grid, near)):
         j = near[at]
         dz = position[j, 2] - position[i, 2]
-        if not dz > 0.0:
-            continue
-        dx, dy = position[j, 0] - position[i, 0], position[j, 1] - position[i, 1]
-        radius = rotor + dz * tan_cone
-        if dx * dx + dy * dy < radius * radius:
+        if dz > 0.0 and dz <= JET_BAND_M and _in_jet(i, j, dz, position, rotor, tan_cone):
+            kept[k] = j
+            k += 1
+    for at in range(np.searchsorted(heights, position[i, 2] + 0.5 * JET_BAND_M), heights.shape[0]):
+        j = by_height[at]
+        dz = position[j, 2] - position[i, 2]
+        if live[j] and dz > JET_BAND_M and _in_jet(i, j, dz, position, rotor, tan_cone):
             kept[k] = j
             k += 1
     ascending(kept, k)
@@ -299,6 +308,14 @@ def _jets(i: int, position: FloatArray, z: FloatArray, grid: Grid, near: np.ndar
         radius = rotor + (position[j, 2] - position[i, 2]) * tan_cone
         acc += (rotor / radius) ** 2 * (z[j, F0] + z[j, F0 + 1] + z[j, F0 + 2] + z[j, F0 + 3])
     return acc
+
+
+@jit
+def _in_jet(i: int, j: int, dz: float, position: FloatArray, rotor: float, tan_cone: float) -> bool:
+    """Whether drone i is in the jet cone of drone j, ``dz`` (> 0) above it."""
+    dx, dy = position[j, 0] - position[i, 0], position[j, 1] - position[i, 1]
+    radius = rotor + dz * tan_cone
+    return dx * dx + dy * dy < radius * radius
 
 
 @jit
