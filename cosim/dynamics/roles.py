@@ -27,7 +27,7 @@ BoolArray = NDArray[np.bool_]
 class Plan:
     """Per-drone roles for the coming steps (recomputed when statuses or failures change)."""
 
-    simple: bool  # everyone flies the firmware's setpoint: the fast path
+    simple: bool  # no drone holds a setpoint or lands: the firmware's setpoints as they are (the fast path)
     fly: BoolArray
     hold: BoolArray
     land: BoolArray
@@ -62,5 +62,7 @@ def make_plan(status: NDArray[np.int8], crashed: BoolArray, fail_mode: list[Fail
     next_edge = np.where(pending < controller.watchdog_level_s, controller.watchdog_level_s,
                          controller.watchdog_cutoff_s)
     until = now + float((next_edge - pending).min()) if pending.size else np.inf
-    return Plan(bool(fly.all()), fly, fall & ~off, land & ~off, fall & (phase == Watchdog.LEVEL), off, frozen, live,
-                np.where(off, 0.0, f_max), until)
+    hold, descend = fall & ~off, land & ~off
+    level = fall & (phase == Watchdog.LEVEL)
+    simple = not bool((hold | descend).any())
+    return Plan(simple, fly, hold, descend, level, off, frozen, live, np.where(off, 0.0, f_max), until)
