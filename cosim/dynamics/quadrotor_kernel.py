@@ -250,7 +250,8 @@ def pairs(position: np.ndarray, velocity: np.ndarray, z: np.ndarray, live: np.nd
     grid = sort_into_cells(position[:, 0], position[:, 1], live, 3.0 * max(band, math.sqrt(collide2)))
     near = np.empty(n, dtype=np.int64)
     kept = np.empty(n, dtype=np.int64)
-    near2 = 0.25 * grid[2] * grid[2]  # no pair outside the cells around a drone is within half their side
+    # no pair outside the cells around a drone is within half their side; in 2 x 2 cells or fewer, none is outside
+    near2 = math.inf if grid[3] <= 2 and grid[4] <= 2 else 0.25 * grid[2] * grid[2]
     count = 0
     for i in range(n):
         if not live[i]:
