@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -82,3 +83,46 @@ def test_a_save_to_the_disk_cache_waits_while_another_process_reads_the_folder(t
         assert not list(folder.glob("*.nbi")) and saver.returncode is None
     assert saver.wait(timeout=120) == 0
     assert len(list(folder.glob("kern.one-*.nbi"))) == 1 and len(list(folder.glob("kern.one-*.nbc"))) == 1
+
+
+def test_every_kernel_is_written_in_the_kernel_sources() -> None:
+    """A kernel defined outside jit.KERNEL_SOURCES would keep a stale cached copy when those files change."""
+    package = Path(jit.__file__).resolve().parents[1]
+    stamped = {f.relative_to(package).as_posix() for entry in jit.KERNEL_SOURCES
+               for f in ([package / entry] if entry.endswith(".py") else (package / entry).rglob("*.py"))}
+    defining = {f.relative_to(package).as_posix() for f in package.rglob("*.py")
+                if any(mark in f.read_text(encoding="utf-8") for mark in ("@jit\n", "@internal\n", "@unliteral\n"))}
+    assert "firmware/kernels.py" in defining and "radio/kernels.py" in defining
+    assert defining <= stamped, sorted(defining - stamped)
+
+
+COMPILES_SINE = """
+import sys
+import numpy as np
+from numba.core import event
+from cosim.firmware.coupling import sine_response
+with event.install_recorder("numba:compile") as rec:
+    sine_response(np.zeros(2), np.ones(2), np.full(2, 0.1))
+import cosim
+assert cosim.__file__.startswith(sys.argv[1]), cosim.__file__
+print(len(rec.buffer))
+"""
+
+
+@pytest.mark.slow
+def test_a_cached_kernel_compiles_again_when_another_kernel_source_changes(tmp_path: Path) -> None:
+    """numba alone checks a kernel against its own file; cosim's cache also against every kernel source."""
+    copy = tmp_path / "cosim"
+    shutil.copytree(Path(jit.__file__).resolve().parents[1], copy,
+                    ignore=shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc"))
+    env = {**os.environ, "PYTHONPATH": str(tmp_path), "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
+
+    def compiles() -> bool:
+        done = subprocess.run([sys.executable, "-c", COMPILES_SINE, str(copy)], env=env, cwd=tmp_path,
+                              capture_output=True, text=True, check=True, timeout=300)
+        return int(done.stdout.split()[-1]) > 0
+
+    assert compiles() and not compiles()  # the second process loads it from the disk cache
+    other = copy / "radio" / "outcomes.py"  # not the kernel's file: the kernel's own stamp does not change
+    other.write_text(other.read_text(encoding="utf-8") + "\n# edited\n", encoding="utf-8")
+    assert compiles() and not compiles()

@@ -9,11 +9,14 @@ made plain too.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import time
 import types
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from functools import cache
+from pathlib import Path
 from typing import Any, TypeVar, cast
 
 try:
@@ -28,6 +31,13 @@ except ImportError:  # pragma: no cover - depends on the environment
 AVAILABLE = numba is not None
 F = TypeVar("F", bound=Callable[..., Any])
 _PLAIN: dict[Any, Any] = {}
+KERNEL_SOURCES = ("core/jit.py", "core/state.py", "dynamics", "estimation", "firmware", "radio")
+"""Where, in the package, the kernels and everything compiled into them are written.
+
+numba checks a cached kernel only against its own file, but a kernel holds the
+code of the kernels it calls: a change in any of these files makes every kernel
+compile again (tests/test_jit.py checks that no kernel is written elsewhere).
+Like numba's own stamp, it follows the files' text, not their times."""
 
 
 def jit(fn: F) -> F:
@@ -49,8 +59,14 @@ if COMPILES:
         writing the index and the data file (each atomically): two processes saving two
         types of one kernel at once could pair one's index entry with the other's data.
         Saves hold an exclusive lock on the cache folder, loads a shared one, so a load
-        never reads an index entry whose data file is not written yet.
+        never reads an index entry whose data file is not written yet. An entry is
+        stale when :data:`KERNEL_SOURCES` changed, not only the kernel's own file.
         """
+
+        def __init__(self, py_func: Any) -> None:
+            super().__init__(py_func)
+            own = self._cache_file._source_stamp  # the kernel's file (a user's rule: theirs)
+            self._cache_file._source_stamp = (own, kernel_sources_stamp())
 
         def load_overload(self, sig: Any, target_context: Any) -> Any:
             wait = _WAITS.pop(self._py_func, None)
@@ -92,6 +108,18 @@ if COMPILES:
 
 
 _WAITS: dict[Any, Callable[[], None]] = {}
+
+
+@cache
+def kernel_sources_stamp() -> str:
+    """SHA-256 of the path and text of every file of :data:`KERNEL_SOURCES` (read once per process)."""
+    root = Path(__file__).resolve().parents[1]
+    files = sorted(f for entry in KERNEL_SOURCES
+                   for f in ([root / entry] if entry.endswith(".py") else (root / entry).rglob("*.py")))
+    digest = hashlib.sha256()
+    for f in files:
+        digest.update(f.relative_to(root).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
+    return digest.hexdigest()
 
 
 def _shared_cache(kernel: Any) -> Any:
