@@ -56,9 +56,10 @@ def one_domain(n: int, overrides: list[str] = ()) -> World:  # type: ignore[assi
 def logged(world: World) -> tuple[World, list[tuple[float, float, int, int, int]]]:
     rows: list[tuple[float, float, int, int, int]] = []
     def on_block(b: FrameBlock) -> None:
+        outcomes = b.dense()
         rows.extend(zip(b.t_start.tolist(), b.t_end.tolist(), b.sender.tolist(),
-                        (b.outcomes == Outcome.DELIVERED).sum(axis=1).tolist(),
-                        (b.outcomes == Outcome.COLLIDED).sum(axis=1).tolist(), strict=True))
+                        (outcomes == Outcome.DELIVERED).sum(axis=1).tolist(),
+                        (outcomes == Outcome.COLLIDED).sum(axis=1).tolist(), strict=True))
 
     world.medium.subscribe_block(on_block)  # a block listener: the run takes the default path (the swarm loop)
     return world, rows

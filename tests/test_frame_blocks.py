@@ -45,7 +45,7 @@ def test_block_listeners_see_every_frame_once_after_the_frame_listeners(kind: st
             calls.append(("block", int(block.index[k])))
             rows.append((int(block.index[k]), int(block.sender[k]), float(block.t_request[k]),
                          float(block.t_start[k]), float(block.t_end[k]), int(block.payload_bytes[k]),
-                         block.outcomes[k].copy()))
+                         block.dense()[k]))
 
     medium.subscribe_block(on_block)
     medium.subscribe(on_frame)

@@ -55,7 +55,7 @@ def _frames(world: World) -> list[tuple[object, ...]]:
 
     def on_block(b: FrameBlock) -> None:
         rows.extend(zip(b.index.tolist(), b.sender.tolist(), b.t_request.tolist(), b.t_start.tolist(),
-                        b.t_end.tolist(), b.payload_bytes.tolist(), [o.tobytes() for o in b.outcomes], strict=True))
+                        b.t_end.tolist(), b.payload_bytes.tolist(), [o.tobytes() for o in b.dense()], strict=True))
 
     world.medium.subscribe_block(on_block)
     return rows

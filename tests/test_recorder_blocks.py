@@ -19,7 +19,7 @@ from cosim.io import links as h5links
 from cosim.io.frames import count_outcomes
 from cosim.io.links import LinkLog, _Window
 from cosim.io.recorder import Recorder, Variable
-from cosim.radio.outcomes import HEARD, N_OUTCOMES, Outcome
+from cosim.radio.outcomes import HEARD, N_OUTCOMES, Outcome, dense_outcomes, sparse_outcomes
 
 IDS = ("a", "b", "c", "d", "e")
 VARIABLES = (
@@ -179,27 +179,28 @@ def test_row_views_share_one_block_per_dtype_and_catch_non_finite(tmp_path: Path
 
 
 @pytest.mark.parametrize("density", [0.0, 0.02, 0.2, 0.3, 0.9, 1.0])
-def test_dense_and_sparse_outcome_counts_agree(density: float) -> None:
-    """count_outcomes by whole-block comparisons equals the sparse bincount, and both equal a direct count."""
+def test_outcome_counts_of_cells_equal_a_direct_count(density: float) -> None:
+    """count_outcomes over the CSR cells equals a direct count of the matrix, with or without BELOW cells listed."""
     rng = np.random.default_rng(int(density * 100))
     codes = random_frames(rng, 200, n=40, density=density)[4]
     direct_frame = np.stack([(codes == o).sum(axis=1) for o in range(N_OUTCOMES)], axis=1)
     direct_agent = np.stack([(codes == o).sum(axis=0) for o in range(N_OUTCOMES)], axis=1)
-    dense = count_outcomes(codes, dense_fraction=-1.0)
-    sparse = count_outcomes(codes, dense_fraction=2.0)
-    assert dense[2] is None and sparse[2] is not None
-    for got in (dense, sparse):
-        np.testing.assert_array_equal(got[0], direct_frame)
-        np.testing.assert_array_equal(got[1], direct_agent)
+    every_cell = (np.arange(0, codes.size + 1, 40), np.tile(np.arange(40, dtype=np.int32), 200), codes.ravel())
+    for cells in (sparse_outcomes(codes), every_cell):
+        per_frame, per_agent = count_outcomes(cells, 40)
+        np.testing.assert_array_equal(per_frame, direct_frame)
+        np.testing.assert_array_equal(per_agent, direct_agent)
+        np.testing.assert_array_equal(dense_outcomes(*cells, 40), codes)
 
 
 class ReferenceLinkLog(LinkLog):
     """The link table as counted before blocks: every cell located, windows found by np.unique over the cells."""
 
-    def add(self, tx_start: np.ndarray, sender: np.ndarray, codes: np.ndarray, cells: Any = None) -> None:
-        if not self.enabled or self._max_rows < 0 or not len(sender):
+    def add(self, tx_start: np.ndarray, sender: np.ndarray, cells: Any) -> None:
+        if self._max_rows < 0 or not len(sender):
             return
         n = self._n
+        codes = dense_outcomes(*cells, n)
         cells = np.flatnonzero(codes.ravel() != BELOW)
         frame_i, agent_i = np.divmod(cells, n)
         code = codes.ravel()[cells].astype(np.int64)
@@ -215,19 +216,21 @@ class ReferenceLinkLog(LinkLog):
 
 
 @pytest.mark.parametrize("max_rows", [5_000_000, 700])
+@pytest.mark.parametrize("dense_max", [4096, 10])
 def test_link_table_equals_the_np_unique_implementation(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, max_rows: int) -> None:
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, max_rows: int, dense_max: int) -> None:
     """Sparse and dense blocks, of many or of two senders, over 0.05 s windows (blocks straddle them), 16-row
-    chunks: same datasets and attrs.
+    chunks: same datasets and attrs, whether windows fold into dense counts (30 agents <= ``dense_max``) or not.
 
     With ``max_rows`` = 700 the table is truncated, at the same window in both.
     """
     monkeypatch.setattr(h5links, "CHUNK_ROWS", 16)
-    paths = {"add": 0, "add_rows": 0}
+    monkeypatch.setattr(h5links, "DENSE_MAX_AGENTS", dense_max)
+    paths = {"add": 0, "_dense_counts": 0}
     for method in paths:
-        def counted(self: _Window, *args: Any, _name: str = method, _f: Any = getattr(_Window, method)) -> None:
+        def counted(self: _Window, *args: Any, _name: str = method, _f: Any = getattr(_Window, method)) -> Any:
             paths[_name] += 1
-            _f(self, *args)
+            return _f(self, *args)
         monkeypatch.setattr(_Window, method, counted)
     rng = np.random.default_rng(max_rows % 97)
     n, t0 = 30, 0.0
@@ -236,19 +239,20 @@ def test_link_table_equals_the_np_unique_implementation(
             "old": ReferenceLinkLog(files["old"].create_group("radio"), n, 0.05, max_rows)}
     for _ in range(60):
         k = int(rng.integers(1, 80))
-        few = int(rng.choice([2, n, n]))  # 2 senders: more than ROW_PASSES frames each, counted cell by cell
+        few = int(rng.choice([2, n, n]))  # 2 senders: many frames each
         start, _end, sender, _payload, codes = random_frames(rng, k, n=n, density=float(rng.choice([0.05, 0.9])),
                                                              senders=few)
         start = t0 + start / 3.0 * rng.uniform(0.01, 0.2)  # 1 to 4 windows per block
         t0 = float(start[-1])
         for log in logs.values():
-            log.add(start, sender.astype(np.int32), codes)
+            log.add(start, sender.astype(np.int32), sparse_outcomes(codes))
     for log, f in zip(logs.values(), files.values()):
         log.close()
         f.close()
     assert logs["new"].counted == logs["old"].counted > 0
     least = 5 if max_rows > 700 else 1  # truncation stops counting early
-    assert paths["add_rows"] >= least and paths["add"] >= least  # dense blocks (new log only) and cell keys (both)
+    assert paths["add"] >= least
+    assert (paths["_dense_counts"] >= least) == (dense_max > n)  # folded (a collision domain) or keys to the end
     assert_same_files(tmp_path / "new.h5", tmp_path / "old.h5")
     with h5py.File(tmp_path / "new.h5", "r") as f:
         truncated = str(f["radio"].attrs["link_table"]).startswith("truncated")

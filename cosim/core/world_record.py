@@ -87,7 +87,8 @@ def attach_recorder(world: World, recorder: Recorder) -> None:
         recorder.commit_row()
 
     def on_block(block: FrameBlock) -> None:
-        recorder.frames(block.t_start, block.t_end, block.sender, block.payload_bytes, block.outcomes)
+        recorder.frames(block.t_start, block.t_end, block.sender, block.payload_bytes,
+                        (block.row_ptr, block.receivers, block.codes))
 
     world.medium.subscribe_block(on_block)
     world.call_every(1.0 / world.cfg.record.sample_rate_hz, record_sample)

@@ -71,7 +71,9 @@ class Loop(NamedTuple):
     slot_i: NDArray[np.int64]
     out_i: NDArray[np.int64]
     out_f: NDArray[np.float64]
-    out_o: NDArray[np.int8]
+    out_ptr: NDArray[np.int64]
+    out_r: NDArray[np.int32]
+    out_c: NDArray[np.int8]
 
 
 @jit
@@ -149,7 +151,8 @@ def _arm(a: int, t: float, ht: NDArray[np.float64], hi: NDArray[np.int64], L: ND
 
 @jit
 def run(limit: float, t_wake: float, deaf_s: float, state: LoopState, F: NDArray[np.float64], I: NDArray[np.int64],
-        R: NDArray[np.int8], pos: NDArray[np.float64], status: NDArray[np.int8], est: NDArray[np.float64]) -> int:
+        R: NDArray[np.int8], C: NDArray[np.int32], pos: NDArray[np.float64], status: NDArray[np.int8],
+        est: NDArray[np.float64]) -> int:
     """Handle the heap's events while their time is ``< limit`` or ``== t_wake``; return a status.
 
     ``limit``: the time of the next event of the rest of the world, s; nothing
@@ -157,23 +160,30 @@ def run(limit: float, t_wake: float, deaf_s: float, state: LoopState, F: NDArray
     ``state``: the :class:`Loop`, :class:`~cosim.firmware.state.Drones`,
     :class:`~cosim.firmware.state.Params` and :class:`~cosim.firmware.slotted.Slots`
     in one :func:`~cosim.firmware.loop_state.loop_state`.
-    ``F``, ``I``, ``R``: the medium's slot arrays; ``est``: the drones' position estimates.
+    ``F``, ``I``, ``R``, ``C``: the medium's slot arrays; ``est``: the drones' position estimates.
     ``csr``: every sender's candidate receivers, ``indptr`` (n + 1) then
     ``indices`` (read only if ``L[L_CULLED]``). ``dither`` (n, m): post-fire
-    delay uniforms; ``scratch`` (3, n) rows: delivered receivers, drones to
-    rearm, dither cursors. Frames that end go to the output block (``out_i``
+    delay uniforms; ``scratch`` (4, n) rows: delivered receivers, drones to
+    rearm, dither cursors, drones down. Frames that end go to the output block (``out_i``
     rows index, sender, payload bytes; ``out_f`` rows t_request, t_start, t_end;
-    ``out_o`` outcome rows) at ``L[L_BLOCK_K]``. A re-slot spends pre-drawn
+    their outcomes as CSR, :class:`~cosim.radio.base.FrameBlock`'s ``out_ptr`` (k + 1),
+    ``out_r`` receivers, ``out_c`` codes) at ``L[L_BLOCK_K]``. A re-slot spends pre-drawn
     uniforms, and the call returns for a refill before the next event, as the
     per-event path refills after each.
     """
     lp, d, p, s = state.loop, state.drones, state.params, state.slots
     # tuple fields bound once: reading one inside the loop costs a reference count per access
     ht, hi, L, dither, slot_f, slot_i = lp.ht, lp.hi, lp.L, lp.dither, lp.slot_f, lp.slot_i
-    out_i, out_f, out_o = lp.out_i, lp.out_f, lp.out_o
+    out_i, out_f, out_ptr, out_r, out_c = lp.out_i, lp.out_f, lp.out_ptr, lp.out_r, lp.out_c
     token, swarm_from, last_sender = d.token, d.swarm_from, d.last_sender
     n = status.shape[0]
-    idx, rearm, dcur = lp.scratch[0], lp.scratch[1], lp.scratch[2]
+    idx, rearm, dcur, down_all = lp.scratch[0], lp.scratch[1], lp.scratch[2], lp.scratch[3]
+    n_down = 0  # the status changes only between calls
+    for r in range(n):
+        if status[r] != _FLYING:
+            down_all[n_down] = r
+            n_down += 1
+    down = down_all[:n_down]
     indptr, indices = lp.csr[:n + 1], lp.csr[n + 1:]
     cap = R.shape[1]
     empty = np.empty(0, dtype=np.int64)
@@ -211,7 +221,7 @@ def run(limit: float, t_wake: float, deaf_s: float, state: LoopState, F: NDArray
                 continue
             # the pulse, as the receivers decode it (encode_pulse, decode_pulse)
             cand = empty if L[L_CULLED] == 0 else indices[indptr[a]:indptr[a + 1]]
-            g = rk.transmit(pos, cand, F, I, R, a, t, deaf_s)
+            g = rk.transmit(pos, cand, F, I, R, C, a, t, deaf_s)
             slot_f[g, S_THETA] = quantised_theta(pulse_phase(a, t, d))
             slot_f[g, S_X], slot_f[g, S_Y] = as_float32(est[a, 0]), as_float32(est[a, 1])
             slot_i[g, S_INDEX], slot_i[g, S_PRED] = L[L_N_FRAMES], last_sender[a]
@@ -225,7 +235,8 @@ def run(limit: float, t_wake: float, deaf_s: float, state: LoopState, F: NDArray
         if p_loss > 0.0 and L[L_LOSS_CURSOR] == lp.loss.shape[0]:
             return NEED_LOSS
         k = L[L_BLOCK_K]
-        if k == out_o.shape[0]:
+        c0 = out_ptr[k]
+        if k == out_i.shape[1] or c0 + n > out_r.shape[0]:  # room for a frame's cells: n at most
             return BLOCK_FULL
         _pop(ht, hi, L)
         g = a
@@ -237,14 +248,15 @@ def run(limit: float, t_wake: float, deaf_s: float, state: LoopState, F: NDArray
         if p_loss > 0.0:
             draws = lp.loss[L[L_LOSS_CURSOR]]
             L[L_LOSS_CURSOR] += 1
-        out = out_o[k]
-        rk.end(status, draws, F, I, R, g, out)
+        cells, codes = out_r[c0:], out_c[c0:]
+        n_cells = rk.end(status, down, draws, F, I, R, C, g, cells, codes)
+        out_ptr[k + 1] = c0 + n_cells
         L[L_N_ENDED] += 1
         L[L_BLOCK_K] = k + 1
         m = 0
-        for r in range(n):
-            if out[r] == _DELIVERED:
-                idx[m] = r
+        for j in range(n_cells):  # ascending: the delivered are among the listed audible cells, in candidate order
+            if codes[j] == _DELIVERED:
+                idx[m] = cells[j]
                 m += 1
         if m == 0:
             continue

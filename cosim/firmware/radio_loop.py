@@ -49,7 +49,8 @@ if TYPE_CHECKING:
 SWARM, PER_EVENT = "swarm (compiled)", "per event"
 """The values of the ``radio_loop`` attribute."""
 DITHER_BLOCK = 64  # post-fire delay uniforms drawn per drone at a time
-OUTCOME_BLOCK_CELLS = 1 << 20  # outcome cells per output block (frames per block: this / n, 1 to 256)
+BLOCK_FRAMES = 4096  # frames per output block, at most
+BLOCK_CELLS = 1 << 18  # listed outcome cells per output block (at least 2 n: a frame lists n at most)
 MAX_AGENTS = 65536  # the pulse's 16-bit sender id
 
 
@@ -90,13 +91,14 @@ class RadioLoop:
         L[lk.L_PAYLOAD], L[lk.L_N_FRAMES], L[lk.L_N_ENDED] = firmware.payload_bytes, medium.n_frames, medium.n_ended
         self._deaf_s = medium.deaf_s(firmware.payload_bytes)
         slots = medium.slot_arrays[2].shape[1]
-        k = max(1, min(256, OUTCOME_BLOCK_CELLS // n))
-        scratch = np.zeros((3, n), dtype=np.int64)  # delivered receivers, drones to rearm, dither cursors
+        k, cells = BLOCK_FRAMES, max(BLOCK_CELLS, 2 * n)
+        scratch = np.zeros((4, n), dtype=np.int64)  # delivered receivers, drones to rearm, dither cursors, down
         scratch[2] = DITHER_BLOCK
         self._lp = lk.Loop(np.zeros(cap), np.zeros((4, cap), dtype=np.int64), L, np.zeros(n + 1, dtype=np.int64),
                            np.zeros((0, n)), np.zeros((n, DITHER_BLOCK)), scratch, np.zeros((slots, 3)),
                            np.zeros((slots, 2), dtype=np.int64), np.zeros((3, k), dtype=np.int64), np.zeros((3, k)),
-                           np.zeros((k, n), dtype=np.int8))
+                           np.zeros(k + 1, dtype=np.int64), np.zeros(cells, dtype=np.int32),
+                           np.zeros(cells, dtype=np.int8))
         self._blocks: dict[int, FrameBlock] = {}
         self._wake_at, self._wake_token = math.inf, 0
         self.n_calls = 0
@@ -139,8 +141,8 @@ class RadioLoop:
         est = fw.position_estimate()
         while True:
             self.n_calls += 1
-            F, I, R = medium.slot_arrays
-            status = self._run(limit, now, self._deaf_s, self._state, F, I, R, self._swarm.position,
+            F, I, R, C = medium.slot_arrays
+            status = self._run(limit, now, self._deaf_s, self._state, F, I, R, C, self._swarm.position,
                                self._swarm.status, est)
             if status == lk.DONE:
                 break
@@ -194,11 +196,15 @@ class RadioLoop:
         k = int(self._L[lk.L_BLOCK_K])
         if k == 0:
             return
+        lp = self._lp
         block = self._blocks.get(k)
         if block is None:  # views of the output arrays, k frames long, made once per k
-            oi, of = self._lp.out_i, self._lp.out_f
-            block = FrameBlock(oi[0, :k], oi[1, :k], of[0, :k], of[1, :k], of[2, :k], oi[2, :k], self._lp.out_o[:k])
+            oi, of = lp.out_i, lp.out_f
+            block = FrameBlock(oi[0, :k], oi[1, :k], of[0, :k], of[1, :k], of[2, :k], oi[2, :k], lp.out_ptr[:k + 1],
+                               lp.out_r, lp.out_c, len(lp.scratch[0]))
             self._blocks[k] = block
+        cells = int(lp.out_ptr[k])
+        block.receivers, block.codes = lp.out_r[:cells], lp.out_c[:cells]
         self._medium.report_block(block)
         self._L[lk.L_BLOCK_K] = 0
 

@@ -27,7 +27,7 @@ from cosim.io.layout import (
     var_maker,
 )
 from cosim.io.links import LinkLog
-from cosim.radio.outcomes import FLAG_MEANINGS, N_OUTCOMES, Outcome
+from cosim.radio.outcomes import FLAG_MEANINGS, N_OUTCOMES, Cells, Outcome, dense_outcomes, sparse_outcomes
 
 _BELOW = int(Outcome.BELOW_SENSITIVITY)
 
@@ -35,9 +35,10 @@ _BELOW = int(Outcome.BELOW_SENSITIVITY)
 class FrameLog:
     """Buffers and datasets of the ``radio`` group, one row per frame.
 
-    Outcome codes are counted per block, not per frame (:func:`count_outcomes`),
-    which keeps :meth:`cosim.io.recorder.Recorder.frame` down to a few buffer
-    assignments and the block cost proportional to the receptions in range.
+    Outcomes are buffered as CSR cells (the receivers whose code is not
+    BELOW_SENSITIVITY, :class:`cosim.radio.base.FrameBlock`) and counted per
+    block, not per frame (:func:`count_outcomes`), so a frame costs its listed
+    cells, not the swarm's size; the matrix, if stored, is made from them.
     """
 
     def __init__(
@@ -58,7 +59,9 @@ class FrameLog:
         self.start, self.end = np.empty(rows), np.empty(rows)
         self.sender = np.empty(rows, dtype="i4")
         self.payload = np.empty(rows, dtype="i2")
-        self.codes = np.empty((rows, n), dtype="i1")
+        self.ptr = np.zeros(rows + 1, dtype=np.int64)  # CSR row pointers of the buffered frames
+        self.cell_r = np.empty(16 * rows, dtype=np.int32)
+        self.cell_c = np.empty(16 * rows, dtype=np.int8)
         self.totals = np.zeros((n, N_OUTCOMES), dtype="i8")
         self.dsets = _frame_vars(g, self.frame, rows)
         self.matrix = _outcome_matrix(g, self.frame, agent, rows) if store_matrix else None
@@ -88,11 +91,12 @@ class FrameLog:
 
     def check_block(
         self, tx_start: NDArray[np.float64], tx_end: NDArray[np.float64], sender: NDArray[np.integer],
-        payload_bytes: NDArray[np.integer], outcomes: NDArray[np.integer],
-    ) -> None:
-        """Validate ``k`` frames at once.
+        payload_bytes: NDArray[np.integer], outcomes: NDArray[np.integer] | Cells,
+    ) -> Cells:
+        """Validate ``k`` frames at once; their outcomes as CSR cells.
 
-        Raises what :meth:`bad_frame` / :meth:`bad_outcomes` raise for the first bad one.
+        ``outcomes``: shape (k, n_agents), or CSR cells. Raises what :meth:`bad_frame` /
+        :meth:`bad_outcomes` raise for the first bad one.
         """
         k = len(sender)
         columns = (tx_start, tx_end, sender, payload_bytes)
@@ -107,12 +111,28 @@ class FrameLog:
         if not good.all():
             r = int(np.argmin(good))
             self.bad_frame(tx_start[r], tx_end[r], sender[r], payload_bytes[r])
+        if isinstance(outcomes, tuple):
+            return self.check_cells(k, outcomes)
         if outcomes.shape != (k, *self.row_shape) or outcomes.dtype.kind not in "iu":
             self.bad_outcomes(outcomes, (k, *self.row_shape))
+        return sparse_outcomes(outcomes)
+
+    def check_cells(self, k: int, cells: Cells) -> Cells:
+        """Validate the CSR cells of ``k`` frames (codes are checked when written); return them."""
+        row_ptr, receivers, codes = cells
+        n = self.row_shape[0]
+        if (np.shape(row_ptr) != (k + 1,) or row_ptr[0] != 0 or np.any(np.diff(row_ptr) < 0)
+                or np.shape(receivers) != (row_ptr[k],) or np.shape(codes) != (row_ptr[k],)):
+            raise ValueError(f"outcome cells of {k} frames need row_ptr of shape ({k + 1},), from 0, non-decreasing, "
+                             f"and receivers and codes of its last value, got shapes {np.shape(row_ptr)}, "
+                             f"{np.shape(receivers)}, {np.shape(codes)}, row_ptr {np.asarray(row_ptr)[:8].tolist()}")
+        if len(receivers) and not (0 <= receivers.min() and receivers.max() < n):
+            raise ValueError(f"outcome cells: receivers must be in [0, {n}), got {receivers.min()}..{receivers.max()}")
+        return row_ptr, receivers, codes
 
     def put(
         self, tx_start: NDArray[np.float64], tx_end: NDArray[np.float64], sender: NDArray[np.integer],
-        payload_bytes: NDArray[np.integer], outcomes: NDArray[np.integer], j: int,
+        payload_bytes: NDArray[np.integer], cells: Cells, j: int,
     ) -> int:
         """Buffer checked frames ``j, j + 1, ...`` until the block or the buffer ends; return the next ``j``."""
         i = self.k
@@ -122,18 +142,37 @@ class FrameLog:
         self.end[rows] = tx_end[frames]
         self.sender[rows] = sender[frames]
         self.payload[rows] = payload_bytes[frames]
-        self.codes[rows] = outcomes[frames]
+        row_ptr, receivers, codes = cells
+        c0, c1 = int(row_ptr[j]), int(row_ptr[j + m])
+        self.put_cells(i, row_ptr[j + 1:j + m + 1] - c0, receivers[c0:c1], codes[c0:c1])
         self.k = i + m
         return j + m
+
+    def put_cells(self, i: int, ends: NDArray[np.int64], receivers: NDArray[np.integer],
+                  codes: NDArray[np.integer]) -> None:
+        """Buffer the cells of frames ``i, i + 1, ...``: ``ends`` their cumulative cell counts, from the first."""
+        at = int(self.ptr[i])
+        need = at + len(receivers)
+        if need > len(self.cell_r):
+            self.cell_r = np.resize(self.cell_r, 2 * need)
+            self.cell_c = np.resize(self.cell_c, 2 * need)
+        self.cell_r[at:need] = receivers
+        self.cell_c[at:need] = codes
+        self.ptr[i + 1:i + 1 + len(ends)] = at + ends
+
+    def buffered(self) -> Cells:
+        """The buffered frames' outcome cells (views)."""
+        cells = int(self.ptr[self.k])
+        return self.ptr[:self.k + 1], self.cell_r[:cells], self.cell_c[:cells]
 
     def flush(self) -> None:
         """Count and append the buffered frames."""
         k, n0 = self.k, self.written
         if k == 0:
             return
-        codes = self.codes[:k]
-        self._check_codes(codes, n0)
-        per_frame, per_agent, cells = count_outcomes(codes)
+        cells = self.buffered()
+        self._check_codes(cells, n0)
+        per_frame, per_agent = count_outcomes(cells, self.row_shape[0])
         self.totals += per_agent
         blocks: list[tuple[h5py.Dataset, NDArray[Any]]] = [
             (self.frame, np.arange(n0, n0 + k)),
@@ -144,17 +183,18 @@ class FrameLog:
         ]
         blocks += [(self.dsets[_count_name(o)], per_frame[:, int(o)]) for o in COUNTED]
         if self.matrix is not None:
-            blocks.append((self.matrix, codes))
+            blocks.append((self.matrix, dense_outcomes(*cells, self.row_shape[0])))
         append(blocks, n0)
-        self.links.add(self.start[:k], self.sender[:k], codes, cells)
+        self.links.add(self.start[:k], self.sender[:k], cells)
         self.written, self.k = n0 + k, 0
 
-    @staticmethod
-    def _check_codes(codes: NDArray[np.int8], n0: int) -> None:
-        if codes.min() >= 0 and codes.max() < N_OUTCOMES:
+    def _check_codes(self, cells: Cells, n0: int) -> None:
+        row_ptr, _, codes = cells
+        if not len(codes) or (codes.min() >= 0 and codes.max() < N_OUTCOMES):
             return
-        bad = int(np.argmax(((codes < 0) | (codes >= N_OUTCOMES)).any(axis=1)))
-        raise ValueError(f"frame {n0 + bad}: outcome codes must be 0..{N_OUTCOMES - 1}, got {codes[bad].tolist()}")
+        bad = int(np.searchsorted(row_ptr, np.argmax((codes < 0) | (codes >= N_OUTCOMES)), side="right")) - 1
+        row = dense_outcomes(*_frame_cells(cells, bad), self.row_shape[0])[0]
+        raise ValueError(f"frame {n0 + bad}: outcome codes must be 0..{N_OUTCOMES - 1}, got {row.tolist()}")
 
     def write_totals(self) -> None:
         """At the end of the run: store the per-agent totals and every link window still open."""
@@ -162,41 +202,30 @@ class FrameLog:
         self.links.close()
 
 
-def count_outcomes(
-    codes: NDArray[np.int8], dense_fraction: float = 0.25
-) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.intp] | None]:
-    """Frames per outcome and agents per outcome of a block of codes, shape (k, n_agents).
+def count_outcomes(cells: Cells, n_agents: int) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Frames per outcome and agents per outcome of a block of CSR cells (each receiver at most once per frame).
 
-    Returns ``(per_frame, per_agent, cells)``, shapes (k, N_OUTCOMES) and
-    (n_agents, N_OUTCOMES), and the flat indices of the cells other than
-    BELOW_SENSITIVITY if they were located (None otherwise). When at most
-    ``dense_fraction`` of the cells are heard at all (a range-limited swarm:
-    nearly every cell is BELOW_SENSITIVITY), only those cells are located and
-    counted with ``np.bincount``, and BELOW_SENSITIVITY is what remains;
-    otherwise (one collision domain) each code present is compared and summed
-    over the whole block, which is cheaper per cell.
+    Returns ``(per_frame, per_agent)``, shapes (k, N_OUTCOMES) and (n_agents, N_OUTCOMES);
+    a cell not listed counts as BELOW_SENSITIVITY.
     """
-    k, n = codes.shape
-    flat = codes.ravel()
-    heard = flat != _BELOW
-    if np.count_nonzero(heard) > dense_fraction * flat.size:
-        per_frame = np.zeros((k, N_OUTCOMES), dtype=np.int64)
-        per_agent = np.zeros((n, N_OUTCOMES), dtype=np.int64)
-        for o in range(N_OUTCOMES):
-            equal = (codes == o).view(np.uint8)  # summed as bytes into int32: 2x faster than bools into int64
-            if equal.any():
-                per_frame[:, o] = equal.sum(axis=1, dtype=np.int32)
-                per_agent[:, o] = equal.sum(axis=0, dtype=np.int32)
-        return per_frame, per_agent, None
-    cells = np.flatnonzero(heard)
-    code = flat[cells]
-    frame_i = cells // n
-    agent_i = cells - frame_i * n
+    row_ptr, receivers, codes = cells
+    k = len(row_ptr) - 1
+    listed = np.diff(row_ptr)
+    code = codes.astype(np.int64)
+    frame_i = np.repeat(np.arange(k), listed)
     per_frame = np.bincount(frame_i * N_OUTCOMES + code, minlength=k * N_OUTCOMES).reshape(k, N_OUTCOMES)
-    per_frame[:, _BELOW] = n - per_frame.sum(axis=1)
-    per_agent = np.bincount(agent_i * N_OUTCOMES + code, minlength=n * N_OUTCOMES).reshape(n, N_OUTCOMES)
-    per_agent[:, _BELOW] = k - per_agent.sum(axis=1)
-    return per_frame, per_agent, cells
+    per_frame[:, _BELOW] += n_agents - listed
+    per_agent = np.bincount(receivers.astype(np.int64) * N_OUTCOMES + code, minlength=n_agents * N_OUTCOMES).reshape(
+        n_agents, N_OUTCOMES)
+    per_agent[:, _BELOW] += k - np.bincount(receivers, minlength=n_agents)
+    return per_frame, per_agent
+
+
+def _frame_cells(cells: Cells, i: int) -> Cells:
+    """The cells of frame ``i`` alone."""
+    row_ptr, receivers, codes = cells
+    at = slice(int(row_ptr[i]), int(row_ptr[i + 1]))
+    return np.array([0, at.stop - at.start]), receivers[at], codes[at]
 
 
 def _py(x: Any) -> Any:

@@ -31,17 +31,18 @@ from numpy.typing import NDArray
 
 import cosim
 from cosim.io import layout as h5
-from cosim.io.frames import FrameLog
+from cosim.io.frames import FrameLog, count_outcomes
 from cosim.io.layout import Variable
 from cosim.io.samples import SampleLog
 from cosim.io.schema import mark_written
-from cosim.radio.outcomes import N_OUTCOMES
+from cosim.radio.outcomes import Cells, Outcome
 
 __all__ = ["SCHEMA_VERSION", "Recorder", "Variable"]
 
 SCHEMA_VERSION = 1
 """Version of the file layout written here (root attribute ``schema_version``)."""
 
+BELOW = int(Outcome.BELOW_SENSITIVITY)
 RESERVED_ROOT_ATTRS = frozenset({"status", "created_utc", "finished_utc", "error_message"})
 END_STATUSES = frozenset({"interrupted", "failed"})
 
@@ -189,7 +190,8 @@ class Recorder:
         fl.end[i] = tx_end
         fl.sender[i] = sender
         fl.payload[i] = payload_bytes
-        fl.codes[i] = outcomes
+        receivers = np.flatnonzero(outcomes != BELOW)
+        fl.put_cells(i, np.array([len(receivers)]), receivers, outcomes[receivers])
         fl.k = i + 1
         if fl.k == self._rows:
             fl.flush()
@@ -197,7 +199,7 @@ class Recorder:
 
     def frames(
         self, tx_start: NDArray[np.float64], tx_end: NDArray[np.float64], sender: NDArray[np.integer],
-        payload_bytes: NDArray[np.integer], outcomes: NDArray[np.integer],
+        payload_bytes: NDArray[np.integer], outcomes: NDArray[np.integer] | Cells,
     ) -> None:
         """Log ``k`` frames at once, in the order given: :meth:`frame` for each row, validated as a block.
 
@@ -205,7 +207,9 @@ class Recorder:
         ----------
         tx_start, tx_end : shape (k,), seconds.
         sender, payload_bytes : shape (k,), integer arrays.
-        outcomes : shape (k, n_agents), integer :class:`Outcome` codes (checked when written, as in :meth:`frame`).
+        outcomes : shape (k, n_agents), integer :class:`Outcome` codes, or the same as CSR cells
+            ``(row_ptr, receivers, codes)`` (:class:`~cosim.radio.base.FrameBlock`: each receiver at most
+            once per frame, every other one BELOW_SENSITIVITY); codes are checked when written, as in :meth:`frame`.
 
         Raises
         ------
@@ -213,15 +217,15 @@ class Recorder:
             As :meth:`frame`, for the first bad frame (none of the block is logged), or if the
             arrays' shapes disagree.
         """
-        if len(sender) == 1:  # the per-event path: scalar checks are cheaper than array ones
+        if len(sender) == 1 and not isinstance(outcomes, tuple):  # scalar checks are cheaper than array ones
             self.frame(tx_start[0], tx_end[0], sender[0], payload_bytes[0], outcomes[0])
             return
         self._check_open()
         fl = self._frames
-        fl.check_block(tx_start, tx_end, sender, payload_bytes, outcomes)
+        cells = fl.check_block(tx_start, tx_end, sender, payload_bytes, outcomes)
         j, k = 0, len(sender)
         while j < k:  # a block may straddle the buffer's end: fill, write, go on
-            j = fl.put(tx_start, tx_end, sender, payload_bytes, outcomes, j)
+            j = fl.put(tx_start, tx_end, sender, payload_bytes, cells, j)
             if fl.k == self._rows:
                 fl.flush()
                 self._file.flush()
@@ -250,9 +254,9 @@ class Recorder:
         from cosim.io.links import CHUNK_ROWS
 
         s, fl = self._samples, self._frames
-        arrays = [s.t_buf, *s.bufs.values(), fl.start, fl.end, fl.sender, fl.payload, fl.codes, fl.totals]
-        link_tail = CHUNK_ROWS * 5 * 8 if fl.links.enabled else 0
-        return int(sum(a.nbytes for a in arrays)) + link_tail
+        arrays = [s.t_buf, *s.bufs.values(), fl.start, fl.end, fl.sender, fl.payload, fl.ptr, fl.cell_r, fl.cell_c,
+                  fl.totals]
+        return int(sum(a.nbytes for a in arrays)) + CHUNK_ROWS * 5 * 8
 
     @property
     def n_samples(self) -> int:
@@ -267,8 +271,8 @@ class Recorder:
     def outcome_totals(self) -> NDArray[np.int64]:
         """Receptions per :class:`~cosim.radio.outcomes.Outcome` code so far, shape (7,), all agents."""
         fl = self._frames
-        buffered = np.bincount(fl.codes[: fl.k].ravel().astype(np.int64), minlength=N_OUTCOMES)
-        return fl.totals.sum(axis=0) + buffered[: N_OUTCOMES]
+        buffered = count_outcomes(fl.buffered(), self._n)[0].sum(axis=0)
+        return fl.totals.sum(axis=0) + buffered
 
     @property
     def n_events(self) -> int:

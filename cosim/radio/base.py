@@ -22,7 +22,7 @@ from cosim.core.state import FloatArray, Status, SwarmState
 from cosim.radio.airtime import P2P_MAX_DATA_BYTES, deaf_durations_s
 from cosim.radio.channel import audible_range_m
 from cosim.radio.culling import Neighbours, use_culling
-from cosim.radio.outcomes import Outcome
+from cosim.radio.outcomes import Outcome, dense_outcomes, sparse_outcomes
 
 OutcomeArray = NDArray[np.int8]
 
@@ -58,13 +58,19 @@ class FrameBlock:
     """``k`` ended frames, in end order, as arrays: what block listeners receive.
 
     The arrays may be reused buffers: they are valid only during the
-    listener call (copy what you keep).
+    listener call (copy what you keep). The outcomes are sparse, frame by frame
+    (CSR): frame ``i`` lists the receivers ``receivers[row_ptr[i]:row_ptr[i + 1]]``
+    with their codes, each receiver at most once, in no set order; every agent it
+    does not list is BELOW_SENSITIVITY. :meth:`dense` gives the matrix.
 
     Attributes
     ----------
     index, sender, payload_bytes : shape (k,), int64 (see :class:`Frame`).
     t_request, t_start, t_end : shape (k,), s.
-    outcomes : shape (k, n_agents), int8 Outcome codes.
+    row_ptr : shape (k + 1,), int64, from 0.
+    receivers : shape (row_ptr[k],), int32 agent indices.
+    codes : shape (row_ptr[k],), int8 Outcome codes.
+    n_agents : agents in the swarm.
     """
 
     index: NDArray[np.int64]
@@ -73,10 +79,17 @@ class FrameBlock:
     t_start: FloatArray
     t_end: FloatArray
     payload_bytes: NDArray[np.int64]
-    outcomes: OutcomeArray
+    row_ptr: NDArray[np.int64]
+    receivers: NDArray[np.int32]
+    codes: OutcomeArray
+    n_agents: int
 
     def __len__(self) -> int:
         return len(self.index)
+
+    def dense(self) -> OutcomeArray:
+        """The outcome matrix, shape (k, n_agents), int8 Outcome codes (a new array)."""
+        return dense_outcomes(self.row_ptr, self.receivers, self.codes, self.n_agents)
 
 
 BlockListener = Callable[[FrameBlock], None]
@@ -101,6 +114,7 @@ class Medium(Protocol):
 
 
 SENDER = np.int8(Outcome.SENDER)
+BELOW = np.int8(Outcome.BELOW_SENSITIVITY)
 FLYING = int(Status.FLYING)
 # Status code -> RECEIVER_DOWN contribution: one take() per frame instead of compare + where.
 DOWN_BY_STATUS = np.full(max(Status) + 1, Outcome.RECEIVER_DOWN, dtype=np.int8)
@@ -175,7 +189,7 @@ class MediumBase:
         self._state = state
         self._listeners: list[FrameListener] = []
         self._block_listeners: list[BlockListener] = []
-        self._one = _one_frame_block()
+        self._one = _one_frame_block(state.n_agents)
         self._n_frames = 0
 
     @property
@@ -221,20 +235,36 @@ class MediumBase:
         for listener in self._listeners:
             listener(frame, out)
         if self._block_listeners:
-            one = self._one
-            one.index[0], one.sender[0], one.payload_bytes[0] = frame.index, frame.sender, len(frame.payload)
-            one.t_request[0], one.t_start[0], one.t_end[0] = frame.t_request, frame.t_start, frame.t_end
-            one.outcomes = out[None, :]
-            for block_listener in self._block_listeners:
-                block_listener(one)
+            _, receivers, codes = sparse_outcomes(out[None, :])
+            self._report_block_of(frame, receivers, codes)
+
+    def _report_cells(self, frame: Frame, receivers: NDArray[np.int32], codes: OutcomeArray) -> None:
+        """:meth:`_report` of a frame given by its cells not BELOW_SENSITIVITY (see :class:`FrameBlock`)."""
+        if self._listeners:
+            out = np.full(self._state.n_agents, BELOW, dtype=np.int8)
+            out[receivers] = codes
+            for listener in self._listeners:
+                listener(frame, out)
+        if self._block_listeners:
+            self._report_block_of(frame, receivers, codes)
+
+    def _report_block_of(self, frame: Frame, receivers: NDArray[np.int32], codes: OutcomeArray) -> None:
+        one = self._one
+        one.index[0], one.sender[0], one.payload_bytes[0] = frame.index, frame.sender, len(frame.payload)
+        one.t_request[0], one.t_start[0], one.t_end[0] = frame.t_request, frame.t_start, frame.t_end
+        one.row_ptr[1] = len(receivers)
+        one.receivers, one.codes = receivers, codes
+        for block_listener in self._block_listeners:
+            block_listener(one)
 
 
-def _one_frame_block() -> FrameBlock:
-    """A reusable one-frame block (its outcomes are set per frame)."""
+def _one_frame_block(n_agents: int) -> FrameBlock:
+    """A reusable one-frame block (its cells are set per frame)."""
     ints, floats = (np.zeros(1, dtype=np.int64) for _ in range(3)), (np.zeros(1) for _ in range(3))
     index, sender, payload_bytes = ints
     t_request, t_start, t_end = floats
-    return FrameBlock(index, sender, t_request, t_start, t_end, payload_bytes, np.zeros((1, 0), dtype=np.int8))
+    return FrameBlock(index, sender, t_request, t_start, t_end, payload_bytes, np.zeros(2, dtype=np.int64),
+                      np.zeros(0, dtype=np.int32), np.zeros(0, dtype=np.int8), n_agents)
 
 
 class PhysicalBase(MediumBase):

@@ -22,7 +22,7 @@ from cosim.config.models import RadioConfig
 from cosim.core.jit import kernel, use_compiled
 from cosim.core.state import SwarmState
 from cosim.radio import kernels
-from cosim.radio.base import Frame, FrameListener, PhysicalBase
+from cosim.radio.base import FLYING, Frame, FrameListener, PhysicalBase
 from cosim.radio.channel import squared_audible_range_m2
 
 _EVERYONE = np.empty(0, dtype=np.int64)  # "no candidate list": the kernel tests every agent
@@ -51,9 +51,11 @@ class CompiledMedium(PhysicalBase):
         self.compiled = use_compiled(compiled)
         self._transmit = kernel(kernels.transmit, self.compiled)
         self._end_kernel = kernel(kernels.end, self.compiled)
-        self._F, self._I, self._R = kernels.empty_slots(
+        self._F, self._I, self._R, self._C = kernels.empty_slots(
             INITIAL_SLOTS, self._n, squared_audible_range_m2(radio), self._ramp,
             self._loss if self.loss_in_kernel else 0.0)
+        self._receivers = np.empty(self._n, dtype=np.int32)  # one frame's listed cells (see kernels.end)
+        self._codes = np.empty(self._n, dtype=np.int8)
         self._frames: list[Frame | None] = [None] * INITIAL_SLOTS
         self._owner: str | None = None
 
@@ -110,9 +112,9 @@ class CompiledMedium(PhysicalBase):
         return self._cull.table()
 
     @property
-    def slot_arrays(self) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.int8]]:
-        """The kernels' slot arrays ``(F, I, R)`` (see :mod:`cosim.radio.kernels`); new ones after a grow."""
-        return self._F, self._I, self._R
+    def slot_arrays(self) -> kernels.Slots:
+        """The kernels' slot arrays ``(F, I, R, C)`` (see :mod:`cosim.radio.kernels`); new ones after a grow."""
+        return self._F, self._I, self._R, self._C
 
     def deaf_s(self, payload_bytes: int) -> float:
         """Ramp-up plus airtime of a frame of ``payload_bytes``, s."""
@@ -165,18 +167,25 @@ class CompiledMedium(PhysicalBase):
     def _on_air(self, frame: Frame, t: float, deaf: float) -> int:
         """Put ``frame`` on air in one kernel call; its slot, or -1 if none is free."""
         cand = _EVERYONE if self._cull is None else self._candidates(frame.sender)
-        return self._transmit(self._state.position, cand, self._F, self._I, self._R, frame.sender, t, deaf)
+        return self._transmit(self._state.position, cand, self._F, self._I, self._R, self._C, frame.sender, t, deaf)
 
     def grow_slots(self) -> None:
         """Twice the slots."""
-        self._F, self._I, self._R = kernels.grown(self._F, self._I, self._R)
+        self._F, self._I, self._R, self._C = kernels.grown(self._F, self._I, self._R, self._C)
         self._frames.extend([None] * len(self._frames))
 
     def _end(self, event: Event) -> None:
         """End event of one frame: its outcomes in one kernel call, then the listeners."""
         slot = cast(int, event.value)
         u = self._draws.next() if self._loss > 0.0 else NO_DRAWS
-        out = np.empty(self._n, dtype=np.int8)
-        self._end_kernel(self._state.status, u, self._F, self._I, self._R, slot, out)
+        m = self._end_cells(slot, u)
         self._n_ended += 1
-        self._report(cast(Frame, self._frames[slot]), out)  # the slot's frame stays until the slot is reused
+        # the slot's frame stays until the slot is reused
+        self._report_cells(cast(Frame, self._frames[slot]), self._receivers[:m], self._codes[:m])
+
+    def _end_cells(self, slot: int, u: NDArray[np.float64]) -> int:
+        """:func:`kernels.end` of ``slot`` into the cell buffers; how many cells it listed."""
+        status = self._state.status
+        down = np.flatnonzero(status != FLYING)
+        return int(self._end_kernel(status, down, u, self._F, self._I, self._R, self._C, slot, self._receivers,
+                                    self._codes))

@@ -57,6 +57,7 @@ from cosim.radio.links import (
 from cosim.radio.outcomes import Outcome
 
 _DELIVERED, _COLLIDED = np.int8(Outcome.DELIVERED), np.int8(Outcome.COLLIDED)
+_BELOW = np.int8(Outcome.BELOW_SENSITIVITY)
 _BURST, _OTHER = np.int8(Outcome.BURST_LOST), np.int8(Outcome.OTHER_CHANNEL)
 
 
@@ -72,12 +73,10 @@ class LinkRow:
     Attributes
     ----------
     heard : receivers that hear the frame (same channel, at or above sensitivity), ascending.
-    marks : shape (n_agents,), int8, 1 where heard: the kernels' audible row.
     power_mw : shape (n_agents,), received power where heard, else 0, mW; None without capture.
     """
 
     heard: NDArray[np.intp]
-    marks: NDArray[np.int8]
     power_mw: FloatArray | None
 
 
@@ -102,7 +101,7 @@ class FidelityMedium(CompiledMedium):
         self._capture = None if thr is None else 10.0 ** (thr / 10.0)
         self._cache_rows = radio.shadowing_coherence_s is None or radio.shadowing_sigma_db == 0
         self._rows: dict[int, LinkRow] = {}
-        self._everyone = np.arange(n)
+        self._everyone = np.arange(n, dtype=np.int32)
         self._peer_cache: dict[int, NDArray[np.intp]] = {}
         self._links: list[LinkRow | None] = [None] * len(self._frames)
         self._others: list[list[LinkRow]] = [[] for _ in self._frames]  # per slot: the frames it overlapped
@@ -131,7 +130,7 @@ class FidelityMedium(CompiledMedium):
         if kernels.n_free(self._I) == 0:
             self.grow_slots()
         link = self._link(frame.sender)
-        slot = self._transmit_heard(link.marks, self._F, self._I, self._R, frame.sender, t, deaf)
+        slot = self._transmit_heard(link.heard, self._F, self._I, self._R, self._C, frame.sender, t, deaf)
         self._links[slot] = link
         others = self._others[slot] = []
         if self._capture is not None:
@@ -164,13 +163,11 @@ class FidelityMedium(CompiledMedium):
         shadow = self._shadowing.at(sender, same, self._env.now)
         audible = link_audible(d2, shadow, self._radio)
         heard = same[audible]
-        marks = np.zeros(self._n, dtype=np.int8)
-        marks[heard] = 1
         power = None
         if self._capture is not None:
             power = np.zeros(self._n)
             power[heard] = link_power_mw(d2[audible], shadow[audible], self._radio)
-        row = LinkRow(heard, marks, power)
+        row = LinkRow(heard, power)
         if self._cache_rows:
             self._rows[sender] = row
         self._n_rows += 1
@@ -188,13 +185,14 @@ class FidelityMedium(CompiledMedium):
         """End event: the kernel's outcomes, then other channels, capture, loss and the link chains."""
         slot = cast(int, event.value)
         frame, link, others = cast(Frame, self._frames[slot]), cast(LinkRow, self._links[slot]), self._others[slot]
-        out = np.empty(self._n, dtype=np.int8)
-        self._end_kernel(self._state.status, NO_DRAWS, self._F, self._I, self._R, slot, out)
+        m = self._end_cells(slot, NO_DRAWS)
+        out = np.full(self._n, _BELOW, dtype=np.int8)
+        out[self._receivers[:m]] = self._codes[:m]
         out[self._elsewhere[self.channel[frame.sender]]] = _OTHER
         if self._capture is not None and others:
             self._resolve_capture(out, link, others)
         if self._loss > 0.0:
-            self._apply_loss(out, self._draws.next(), self._loss)
+            self._apply_loss(self._everyone, out, self._draws.next(), self._loss)
         if self._ge is not None and link.heard.size:
             lost = link.heard[self._ge.advance(frame.sender, link.heard, frame.t_end)]
             out[lost[out[lost] == _DELIVERED]] = _BURST

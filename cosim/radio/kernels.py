@@ -8,19 +8,24 @@ two calls per frame, one at transmit and one at the end (the rule is stated in
 source runs as plain Python (:func:`cosim.core.jit.kernel`); the per-receiver medium
 (:mod:`cosim.radio.reference`) is the independent reference they are tested against.
 
-A call costs ~0.15 us per argument, so the state travels in three arrays
+A call costs ~0.15 us per argument, so the state travels in four arrays
 (``cap`` slots for frames on air, ``n`` agents):
 
 * ``F`` float64 (cap + 1, 3): row ``s`` holds slot ``s``'s t_request,
   t_start, t_end (s); row ``cap`` the parameters (squared range m^2, ramp-up
   s, loss probability);
-* ``I`` int64 (4, cap + 1): ``I[0, s]`` slot ``s``'s sender, ``I[1, s]``
-  whether it has overlap marks (0/1), ``I[2, :on]`` the slots on air in
-  transmit order, ``I[3, :free]`` the free slots (a stack); column ``cap``
-  holds the counts: ``on``, ``free``, overlapping pairs so far;
+* ``I`` int64 (5, cap + 1): ``I[0, s]`` slot ``s``'s sender, ``I[1, s]``
+  how many cells it lists, ``I[2, :on]`` the slots on air in transmit order,
+  ``I[3, :free]`` the free slots (a stack), ``I[4, s]`` how many of its cells
+  hear it; column ``cap`` holds the counts: ``on``, ``free``, overlapping pairs so far;
 * ``R`` int8 (2, cap, n): ``R[0, s]`` 1 where slot ``s``'s frame is audible
-  (what it does to others), ``R[1, s]`` its RECEIVER_BUSY / COLLIDED marks.
+  (what it does to others), ``R[1, s]`` its RECEIVER_BUSY / COLLIDED marks;
+* ``C`` int32 (cap, n): ``C[s, :I[1, s]]`` the receivers slot ``s`` lists, those
+  that hear it first (``I[4, s]`` of them), then those only marked busy.
 
+Every cell of a frame that is not listed is BELOW_SENSITIVITY unless its receiver is
+down, so a frame costs its listed cells, not ``n``: the rows of a free slot are all
+zero, a transmit writes its audible cells and marks, the end reads and clears them.
 A slot is taken at transmit and given back by its end event; the caller grows
 the arrays (:func:`grown`) when no slot is free.
 """
@@ -37,39 +42,43 @@ from cosim.radio.outcomes import Outcome
 Int8Array = NDArray[np.int8]
 Int64Array = NDArray[np.int64]
 FloatArray = NDArray[np.float64]
-Slots = tuple[FloatArray, Int64Array, Int8Array]
+Int32Array = NDArray[np.int32]
+Slots = tuple[FloatArray, Int64Array, Int8Array, Int32Array]
 
 T_REQUEST, T_START, T_END = 0, 1, 2  # columns of F
 P_RANGE2, P_RAMP, P_LOSS = 0, 1, 2  # columns of F[cap]
-SENDER_ROW, MARKED_ROW, ON_AIR_ROW, FREE_ROW = 0, 1, 2, 3  # rows of I
+SENDER_ROW, CELLS_ROW, ON_AIR_ROW, FREE_ROW, HEARD_ROW = 0, 1, 2, 3, 4  # rows of I
 N_ON_AIR, N_FREE, N_OVERLAPS = 0, 1, 2  # rows of I[:, cap]
 _FLYING = int(Status.FLYING)
-_DELIVERED, _BELOW, _LOST = int(Outcome.DELIVERED), int(Outcome.BELOW_SENSITIVITY), int(Outcome.LOST)
-_BUSY, _DOWN, _SENDER = int(Outcome.RECEIVER_BUSY), int(Outcome.RECEIVER_DOWN), int(Outcome.SENDER)
+_DELIVERED, _COLLIDED = int(Outcome.DELIVERED), int(Outcome.COLLIDED)
+_LOST, _BUSY = int(Outcome.LOST), int(Outcome.RECEIVER_BUSY)
+_DOWN, _SENDER = int(Outcome.RECEIVER_DOWN), int(Outcome.SENDER)
 
 
 def empty_slots(cap: int, n: int, range2_m2: float, ramp_s: float, loss: float) -> Slots:
-    """``(F, I, R)`` with ``cap`` free slots for ``n`` agents and the given parameters."""
+    """``(F, I, R, C)`` with ``cap`` free slots for ``n`` agents and the given parameters."""
     F = np.zeros((cap + 1, 3))
     F[cap] = range2_m2, ramp_s, loss
-    I = np.zeros((4, cap + 1), dtype=np.int64)
+    I = np.zeros((5, cap + 1), dtype=np.int64)
     I[FREE_ROW, :cap] = np.arange(cap - 1, -1, -1)  # popped from the end: slot 0 first
     I[N_FREE, cap] = cap
-    return F, I, np.zeros((2, cap, n), dtype=np.int8)
+    return F, I, np.zeros((2, cap, n), dtype=np.int8), np.zeros((cap, n), dtype=np.int32)
 
 
-def grown(F: FloatArray, I: Int64Array, R: Int8Array) -> Slots:
+def grown(F: FloatArray, I: Int64Array, R: Int8Array, C: Int32Array) -> Slots:
     """The slot arrays with twice the capacity, every slot kept where it is."""
     cap, n = R.shape[1], R.shape[2]
-    F2, I2, R2 = empty_slots(2 * cap, n, *F[cap])
+    F2, I2, R2, C2 = empty_slots(2 * cap, n, *F[cap])
     F2[:cap] = F[:cap]
     R2[:, :cap] = R
-    I2[[SENDER_ROW, MARKED_ROW, ON_AIR_ROW], :cap] = I[[SENDER_ROW, MARKED_ROW, ON_AIR_ROW], :cap]
+    C2[:cap] = C
+    kept = [SENDER_ROW, CELLS_ROW, ON_AIR_ROW, HEARD_ROW]
+    I2[kept, :cap] = I[kept, :cap]
     free = int(I[N_FREE, cap])
     I2[FREE_ROW, :cap] = np.arange(2 * cap - 1, cap - 1, -1)  # the new slots, then the old free ones
     I2[FREE_ROW, cap:cap + free] = I[FREE_ROW, :free]
     I2[[N_ON_AIR, N_FREE, N_OVERLAPS], 2 * cap] = I[N_ON_AIR, cap], cap + free, I[N_OVERLAPS, cap]
-    return F2, I2, R2
+    return F2, I2, R2, C2
 
 
 def n_overlaps(I: Int64Array) -> int:
@@ -83,40 +92,58 @@ def n_free(I: Int64Array) -> int:
 
 
 @internal
-def _audible_row(pos: FloatArray, sender: int, range2: float, cand: Int64Array, row: Int8Array) -> None:
-    """``row[r] = 1`` where ``(dx dx + dy dy) + dz dz <= range2`` (over ``cand`` only, if it is not empty)."""
+def _audible_row(pos: FloatArray, sender: int, range2: float, cand: Int64Array, row: Int8Array,
+                 cells: Int32Array) -> int:
+    """``row[r] = 1`` and ``r`` listed in ``cells`` where ``(dx dx + dy dy) + dz dz <= range2``; how many.
+
+    Over ``cand`` only, if it is not empty (``row`` is all zero on entry).
+    """
     xs, ys, zs = pos[sender, 0], pos[sender, 1], pos[sender, 2]
+    m = 0
     if cand.shape[0] == 0:
-        for r in range(row.shape[0]):
+        for r in range(row.shape[0]):  # branch-free: the listing advances by the test's 0 or 1
             dx, dy, dz = pos[r, 0] - xs, pos[r, 1] - ys, pos[r, 2] - zs
-            row[r] = 1 if dx * dx + dy * dy + dz * dz <= range2 else 0
-        return
-    row[:] = 0
+            heard = 1 if dx * dx + dy * dy + dz * dz <= range2 else 0
+            row[r] = heard
+            cells[m] = r
+            m += heard
+        return m
     for k in range(cand.shape[0]):
         r = cand[k]
         dx, dy, dz = pos[r, 0] - xs, pos[r, 1] - ys, pos[r, 2] - zs
-        row[r] = 1 if dx * dx + dy * dy + dz * dz <= range2 else 0
+        heard = 1 if dx * dx + dy * dy + dz * dz <= range2 else 0
+        row[r] = heard
+        cells[m] = r
+        m += heard
+    return m
 
 
 @internal
-def _merge(I: Int64Array, R: Int8Array, f: int, marks: Int8Array) -> None:
-    """Marks of ``f`` = max(its marks, ``marks``), starting from ``marks`` if it has none yet."""
-    row = R[1, f]
-    if I[MARKED_ROW, f] == 0:
-        for r in range(row.shape[0]):  # an element loop: an array copy compiles numba's shape-error path (~6 s)
-            row[r] = marks[r]
-        I[MARKED_ROW, f] = 1
-        return
-    for r in range(row.shape[0]):
-        row[r] = max(row[r], marks[r])  # unconditional stores vectorise; a conditional one does not
+def _collide(I: Int64Array, R: Int8Array, C: Int32Array, f: int, g: int) -> None:
+    """COLLIDED in the marks of ``f`` and ``g`` where both are audible: their ascending audible listings merged."""
+    cells_f, cells_g = C[f], C[g]
+    marks_f, marks_g = R[1, f], R[1, g]
+    n_f, n_g = I[HEARD_ROW, f], I[HEARD_ROW, g]
+    i = j = 0
+    while i < n_f and j < n_g:  # sequential reads of two short lists, not probes into (n,) rows
+        a, b = cells_f[i], cells_g[j]
+        if a < b:
+            i += 1
+        elif b < a:
+            j += 1
+        else:
+            marks_f[a] = max(marks_f[a], _COLLIDED)
+            marks_g[a] = max(marks_g[a], _COLLIDED)
+            i += 1
+            j += 1
 
 
 @internal
-def _mark_busy(I: Int64Array, R: Int8Array, f: int, agent: int) -> None:
-    """RECEIVER_BUSY at ``agent`` in the marks of ``f`` (BUSY outranks the only other mark, COLLIDED)."""
-    if I[MARKED_ROW, f] == 0:
-        R[1, f, :] = 0
-        I[MARKED_ROW, f] = 1
+def _mark_busy(I: Int64Array, R: Int8Array, C: Int32Array, f: int, agent: int) -> None:
+    """RECEIVER_BUSY at ``agent`` in the marks of ``f`` (BUSY outranks the only other mark, COLLIDED), listed."""
+    if R[0, f, agent] == 0 and R[1, f, agent] == 0:  # neither hears f nor is marked yet
+        C[f, I[CELLS_ROW, f]] = agent
+        I[CELLS_ROW, f] += 1
     R[1, f, agent] = _BUSY
 
 
@@ -136,14 +163,15 @@ def _take_slot(F: FloatArray, I: Int64Array, sender: int, now: float, deaf: floa
     g = I[FREE_ROW, free]
     I[N_FREE, cap] = free
     F[g, T_REQUEST], F[g, T_START], F[g, T_END] = now, now + F[cap, P_RAMP], now + deaf  # the Frame's own float sums
-    I[SENDER_ROW, g], I[MARKED_ROW, g] = sender, 0
+    I[SENDER_ROW, g] = sender
     return g
 
 
 @internal
-def _go_on_air(F: FloatArray, I: Int64Array, R: Int8Array, g: int) -> None:
-    """Mark the overlaps of slot ``g`` (its audible row set) with every frame still on air; put it on air."""
+def _go_on_air(F: FloatArray, I: Int64Array, R: Int8Array, C: Int32Array, g: int, n_heard: int) -> None:
+    """Mark the overlaps of slot ``g`` (its ``n_heard`` audible cells listed) with every frame on air; put it on air."""
     cap = I.shape[1] - 1
+    I[HEARD_ROW, g] = I[CELLS_ROW, g] = n_heard
     t_request, t_start, t_end, sender = F[g, T_REQUEST], F[g, T_START], F[g, T_END], I[SENDER_ROW, g]
     n_on = I[N_ON_AIR, cap]
     for k in range(n_on):
@@ -153,20 +181,19 @@ def _go_on_air(F: FloatArray, I: Int64Array, R: Int8Array, g: int) -> None:
             continue
         if together(F, f, g):  # both collide
             I[N_OVERLAPS, cap] += 1
-            _merge(I, R, f, R[0, g])
-            _merge(I, R, g, R[0, f])
+            _collide(I, R, C, f, g)
         if t_request < f_end and f_start < t_end:  # g's sender deaf during f
-            _mark_busy(I, R, f, sender)
+            _mark_busy(I, R, C, f, sender)
         if f_req < t_end and t_start < f_end:  # f's sender deaf during g
-            _mark_busy(I, R, g, I[SENDER_ROW, f])
+            _mark_busy(I, R, C, g, I[SENDER_ROW, f])
     I[ON_AIR_ROW, n_on] = g
     I[N_ON_AIR, cap] = n_on + 1
 
 
 @jit
 def transmit(
-    pos: FloatArray, cand: Int64Array, F: FloatArray, I: Int64Array, R: Int8Array, sender: int, now: float,
-    deaf: float,
+    pos: FloatArray, cand: Int64Array, F: FloatArray, I: Int64Array, R: Int8Array, C: Int32Array, sender: int,
+    now: float, deaf: float,
 ) -> int:
     """Put a new frame on air: its audible row, and the overlap marks against every frame still on air.
 
@@ -175,22 +202,25 @@ def transmit(
     """
     g = _take_slot(F, I, sender, now, deaf)
     if g >= 0:
-        _audible_row(pos, sender, F[R.shape[1], P_RANGE2], cand, R[0, g])
-        _go_on_air(F, I, R, g)
+        n_heard = _audible_row(pos, sender, F[R.shape[1], P_RANGE2], cand, R[0, g], C[g])
+        _go_on_air(F, I, R, C, g, n_heard)
     return g
 
 
 @jit
-def transmit_heard(heard: Int8Array, F: FloatArray, I: Int64Array, R: Int8Array, sender: int, now: float,
-                   deaf: float) -> int:
-    """:func:`transmit` with the audible row given: ``heard`` (n,) is 1 where the frame is heard.
+def transmit_heard(heard: Int64Array, F: FloatArray, I: Int64Array, R: Int8Array, C: Int32Array, sender: int,
+                   now: float, deaf: float) -> int:
+    """:func:`transmit` with the audible receivers given: ``heard`` (m,), ascending.
 
     For the fidelity medium, whose links (channels, shadowing) decide who hears.
     """
     g = _take_slot(F, I, sender, now, deaf)
     if g >= 0:
-        R[0, g] = heard
-        _go_on_air(F, I, R, g)
+        row, cells = R[0, g], C[g]
+        for k in range(heard.shape[0]):
+            row[heard[k]] = 1
+            cells[k] = heard[k]
+        _go_on_air(F, I, R, C, g, heard.shape[0])
     return g
 
 
@@ -208,36 +238,59 @@ def on_air_with(F: FloatArray, I: Int64Array, g: int, out: Int64Array) -> int:
 
 
 @jit
-def apply_loss(out: Int8Array, u: FloatArray, p_loss: float) -> None:
-    """The random loss: LOST where ``out`` is DELIVERED and ``u < p_loss`` (``u``: the frame's uniforms, (n,))."""
-    for r in range(out.shape[0]):
-        out[r] = _LOST if out[r] == _DELIVERED and u[r] < p_loss else out[r]
+def apply_loss(receivers: Int32Array, codes: Int8Array, u: FloatArray, p_loss: float) -> None:
+    """The random loss: LOST where ``codes`` is DELIVERED and ``u[receivers] < p_loss`` (``u``: the frame's (n,))."""
+    for k in range(codes.shape[0]):
+        codes[k] = _LOST if codes[k] == _DELIVERED and u[receivers[k]] < p_loss else codes[k]
 
 
 @jit
 def end(
-    status: Int8Array, u: FloatArray, F: FloatArray, I: Int64Array, R: Int8Array, g: int, out: Int8Array
-) -> None:
-    """Outcomes of the frame in slot ``g`` at its end into ``out`` (shape (n,)), and its slot freed.
+    status: Int8Array, down: Int64Array, u: FloatArray, F: FloatArray, I: Int64Array, R: Int8Array, C: Int32Array,
+    g: int, receivers: Int32Array, codes: Int8Array,
+) -> int:
+    """Outcomes of the frame in slot ``g`` at its end, its slot freed; returns how many cells ``m`` it wrote.
 
+    ``receivers[:m]``, ``codes[:m]``: every receiver whose outcome is not BELOW_SENSITIVITY, with
+    its code (the sender last; each at most once; room for ``n`` needed); every other receiver is
+    BELOW_SENSITIVITY. ``down``: the agents whose radio is not up, ascending (``status`` != FLYING).
     ``u``: the frame's loss uniforms, shape (n,), read only if the loss probability is > 0.
-    (``out`` comes from the caller: returning a new array would cost more than the call.)
     """
-    cap, n = R.shape[1], R.shape[2]
+    cap = R.shape[1]
+    row, marks, cells = R[0, g], R[1, g], C[g]
+    sender = I[SENDER_ROW, g]
+    m = 0
+    # precedence is the order of the codes (DOWN > BUSY > BELOW > COLLIDED > DELIVERED); the first
+    # I[HEARD_ROW] cells hear the frame (row 1), the others are only marked busy (row 0)
+    n_heard, n_cells = I[HEARD_ROW, g], I[CELLS_ROW, g]
+    for k in range(n_cells):
+        r = cells[k]
+        code = max(_DOWN if status[r] != _FLYING else _DELIVERED, marks[r] if k < n_heard else _BUSY)
+        if r != sender:
+            receivers[m], codes[m] = r, code
+            m += 1
+    for k in range(down.shape[0]):  # the receivers down that the frame does not list
+        r = down[k]
+        if row[r] == 0 and marks[r] == 0 and r != sender:
+            receivers[m], codes[m] = r, _DOWN
+            m += 1
     p_loss = F[cap, P_LOSS]
-    row, marks = R[0, g], R[1, g]
-    # precedence is the order of the codes (DOWN > BUSY > BELOW > COLLIDED > DELIVERED): branch-free
-    # maxima, one loop per case, so that they vectorise (a data-dependent branch per receiver is ~20x slower)
-    down, below, none = np.int8(_DOWN), np.int8(_BELOW), np.int8(_DELIVERED)
-    if I[MARKED_ROW, g] != 0:
-        for r in range(n):
-            out[r] = max(max(down if status[r] != _FLYING else none, below if row[r] == 0 else none), marks[r])
-    else:
-        for r in range(n):
-            out[r] = max(down if status[r] != _FLYING else none, below if row[r] == 0 else none)
     if p_loss > 0.0:
-        apply_loss(out, u, p_loss)
-    out[I[SENDER_ROW, g]] = _SENDER
+        apply_loss(receivers[:m], codes[:m], u, p_loss)
+    receivers[m], codes[m] = sender, _SENDER
+    m += 1
+    for k in range(n_cells):  # the rows of a free slot are zero
+        r = cells[k]
+        row[r] = 0
+        marks[r] = 0
+    _free_slot(I, g)
+    return m
+
+
+@internal
+def _free_slot(I: Int64Array, g: int) -> None:
+    """Take slot ``g`` off air (keeping the transmit order of the rest) and onto the free stack."""
+    cap = I.shape[1] - 1
     n_on = I[N_ON_AIR, cap]
     k = 0
     while I[ON_AIR_ROW, k] != g:

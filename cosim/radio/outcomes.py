@@ -1,8 +1,11 @@
-"""Per-receiver outcome codes of a frame, stored as int8 with CF flag attributes."""
+"""Per-receiver outcome codes of a frame, stored as int8 with CF flag attributes; dense and sparse forms."""
 
 from __future__ import annotations
 
 from enum import IntEnum
+
+import numpy as np
+from numpy.typing import NDArray
 
 
 class Outcome(IntEnum):
@@ -34,3 +37,24 @@ HEARD = (Outcome.DELIVERED, Outcome.COLLIDED, Outcome.LOST, Outcome.BURST_LOST)
 
 N_OUTCOMES = len(Outcome)
 FLAG_MEANINGS = " ".join(o.name.lower() for o in Outcome)
+_BELOW = np.int8(Outcome.BELOW_SENSITIVITY)
+Cells = tuple[NDArray[np.int64], NDArray[np.int32], NDArray[np.int8]]
+"""Frames' outcomes as CSR ``(row_ptr, receivers, codes)``: :class:`~cosim.radio.base.FrameBlock`'s."""
+
+
+def dense_outcomes(row_ptr: NDArray[np.int64], receivers: NDArray[np.int32], codes: NDArray[np.integer],
+                   n_agents: int) -> NDArray[np.int8]:
+    """CSR outcomes (:class:`~cosim.radio.base.FrameBlock`) as the matrix, shape (len(row_ptr) - 1, n_agents), int8."""
+    k = len(row_ptr) - 1
+    out = np.full((k, n_agents), _BELOW, dtype=np.int8)
+    frame = np.repeat(np.arange(k), np.diff(row_ptr[:k + 1]))
+    out[frame, receivers[:row_ptr[k]]] = codes[:row_ptr[k]]
+    return out
+
+
+def sparse_outcomes(out: NDArray[np.integer]) -> Cells:
+    """Outcome rows, shape (k, n_agents), as CSR ``(row_ptr, receivers, codes)``: the cells not BELOW_SENSITIVITY."""
+    frame, receivers = np.nonzero(out != _BELOW)
+    row_ptr = np.zeros(len(out) + 1, dtype=np.int64)
+    np.cumsum(np.bincount(frame, minlength=len(out)), out=row_ptr[1:])
+    return row_ptr, receivers.astype(np.int32), out[frame, receivers].astype(np.int8, copy=False)
