@@ -37,7 +37,9 @@ SWARM_CONFIG = "configs/range_limited_n100.toml"
 NODES = (5, 50, 200)
 SWARM_NODES, SWARM_NODES_QUICK = (5, 20, 50, 100, 300, 1000), (5, 20, 100)
 FULL_NODES, FULL_NODES_QUICK = (16, 100), (16,)
+FULL_SCALE_SIM_S = {1000: 5.0}  # issue 19's full-fidelity size, World only
 SWARM_SIM_S, QUICK_SIM_S = 60.0, 10.0
+SCALE_SIM_S = {3000: 20.0, 10000: 6.0}  # issue 19's range-limited sizes: short enough to run in minutes
 DENSITY_PER_M2 = 1e-4  # range-limited swarms: ~10 drones within the 177 m range, at every N
 ONE_DOMAIN_BOX_M = 30.0  # every pair in range
 FIDELITIES = ("physical", "reference", "ideal")  # physical: the compiled medium (with numba)
@@ -82,8 +84,8 @@ def full_fidelity_cases(quick: bool) -> list[Case]:
     ekf = ("--set", "estimator.model=lighthouse_ekf")
     cases = [Case({"scenario": f"full fidelity {part}"}, (part, "--config", FULL_CONFIG, *ekf, "--label",
                                                           f"full fidelity {part}")) for part in ("pipeline", "world")]
-    duration = QUICK_SIM_S if quick else 60.0
-    for n in FULL_NODES_QUICK if quick else FULL_NODES:
+    sizes = [(n, QUICK_SIM_S) for n in FULL_NODES_QUICK] if quick else [(n, 60.0) for n in FULL_NODES]
+    for n, duration in sizes + ([] if quick else list(FULL_SCALE_SIM_S.items())):
         sets = ("formation.kind=grid", f"formation.count={n}", f"duration_s={duration}", "takeoff.landing_s=0")
         argv = ("world", "--config", FULL_CONFIG, *ekf, "--label", "full fidelity world",
                 *(x for s in sets for x in ("--set", s)))
@@ -101,6 +103,14 @@ def swarm_cases(quick: bool) -> list[Case]:
             sets = (f"formation.count={n}", f"formation.box_m=[{box:.1f},{box:.1f}]", f"duration_s={duration}")
             argv = ("pipeline", "--config", SWARM_CONFIG, "--label", label, *(x for s in sets for x in ("--set", s)))
             cases.append(Case({"scenario": label, "N": n}, argv))
+    if quick:
+        return cases
+    for n, sim_s in SCALE_SIM_S.items():  # range-limited only: one domain this large hears on every pair
+        box = (n / DENSITY_PER_M2) ** 0.5
+        sets = (f"formation.count={n}", f"formation.box_m=[{box:.1f},{box:.1f}]", f"duration_s={sim_s}")
+        label = "kinematic+radio range-limited"
+        argv = ("pipeline", "--config", SWARM_CONFIG, "--label", label, *(x for s in sets for x in ("--set", s)))
+        cases.append(Case({"scenario": label, "N": n}, argv))
     return cases
 
 
@@ -267,19 +277,28 @@ def summary(records: list[Record]) -> list[str]:
     return out
 
 
+SWARM_TARGETS = (("kinematic+radio one domain", None, 1.0), ("kinematic+radio range-limited", 1000, 20.0),
+                 ("kinematic+radio range-limited", None, 1.0))
+"""(scenario, N or None for the largest measured, real-time factor per CPU-s wanted): issues 8 and 19."""
+RSS_TARGET_MIB, RESULT_TARGET_MIB_PER_MIN = 4096, 2048
+
+
 def swarm_lines(records: list[Record]) -> list[str]:
-    """The issue-8 targets at the largest swarm measured: real-time factor, peak RSS, result size."""
+    """The issue-8 / 19 targets: real-time factor, peak RSS, result size per simulated minute."""
     out = []
-    for label, target in (("kinematic+radio one domain", 1.0), ("kinematic+radio range-limited", 5.0)):
-        rs = [r for r in records if r["scenario"] == label and "skipped" not in r]
+    for label, n, target in SWARM_TARGETS:
+        rs = [r for r in records if r["scenario"] == label and "skipped" not in r and "against" not in r
+              and (n is None or r["N"] == n)]
         if not rs:
             continue
         r = max(rs, key=lambda x: x["N"])
         rate = r["sim_s_per_cpu_s"]
+        per_min = r["output_bytes"] / 2**20 * 60.0 / r["sim_s"]
         out.append(f"{label}, N = {r['N']}, {r['sim_s']:g} s: {rate:.2f}x real time per CPU-s "
                    f"({r['sim_s_per_wall_s']:.2f}x wall; "
                    f"target >= {target:g}x: {'met' if rate >= target else 'NOT met'}), "
-                   f"peak RSS {r['peak_rss_mib']:.0f} MiB, result {r['output_bytes'] / 2**20:.1f} MiB.")
+                   f"peak RSS {r['peak_rss_mib']:.0f} MiB (< {RSS_TARGET_MIB}), result {r['output_bytes'] / 2**20:.1f} "
+                   f"MiB = {per_min:.0f} MiB per simulated minute (< {RESULT_TARGET_MIB_PER_MIN}).")
     return out
 
 

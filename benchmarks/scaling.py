@@ -10,6 +10,7 @@ import numpy as np
 Record = dict[str, Any]
 MIN_POINTS = 3
 FIT_FROM_N = 50  # below this, fixed per-run and per-event costs hide the growth with N
+SCALE_FROM_N = 1000  # issue 19's exponent: over N = 1000..10,000
 
 
 def series(records: list[Record]) -> dict[str, list[tuple[int, float]]]:
@@ -39,6 +40,8 @@ def exponent_lines(records: list[Record]) -> list[str]:
         ns = [n for n, _ in pts]
         tail = exponent(pts, FIT_FROM_N)
         tail_txt = f", {tail:.2f} over N >= {FIT_FROM_N}" if tail is not None else ""
+        scale = exponent(pts, SCALE_FROM_N)
+        tail_txt += f", {scale:.2f} over N >= {SCALE_FROM_N}" if scale is not None else ""
         fit = f"N^{exponent(pts):.2f} over N = {min(ns)}..{max(ns)}"
         lines.append(f"Scaling {name}: CPU-s per sim-s ~ {fit}{tail_txt}.")
     return lines

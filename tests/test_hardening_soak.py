@@ -58,10 +58,10 @@ def test_buffer_bytes_count_every_block() -> None:
         got = rec.buffer_bytes()
         rec.abort("failed", "test")
     per_row = 8 + 3 * (2 * 3 * 8) + 2 * (2 * 8) + 2 * 1  # time; position, velocity, setpoint; phases; status
-    per_frame = 8 + 8 + 4 + 2 + 2 * 1  # start, end, sender, payload, codes
+    per_frame = 8 + 8 + 4 + 2 + 8 + 2 * (4 + 1)  # start, end, sender, payload, CSR pointer, 2 cells (receiver, code)
     totals = 2 * N_OUTCOMES * 8  # per agent and outcome, int64
     link_tail = CHUNK_ROWS * 5 * 8  # less than a chunk of window, sender, receiver, heard, delivered
-    assert got == 100 * (per_row + per_frame) + totals + link_tail
+    assert got == 100 * (per_row + per_frame) + 8 + totals + link_tail  # + the pointer past the last frame
 
 
 @pytest.mark.skipif(heap_bytes() is None, reason="needs glibc's mallinfo2 (Linux, glibc >= 2.33)")

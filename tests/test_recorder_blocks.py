@@ -87,6 +87,43 @@ def test_frames_in_blocks_write_the_file_frame_by_frame_writes(tmp_path: Path) -
     assert_same_files(tmp_path / "one.h5", tmp_path / "many.h5")
 
 
+def test_frames_as_cells_write_the_file_the_matrix_writes(tmp_path: Path) -> None:
+    """Blocks of CSR cells (receivers shuffled within a frame, k = 1 too) write what the dense blocks write."""
+    rng = np.random.default_rng(8)
+    start, end, sender, payload, codes = random_frames(rng, 300, density=0.3)
+    dense, cells = make(tmp_path / "dense.h5"), make(tmp_path / "cells.h5")
+    i = 0
+    while i < 300:
+        k = int(rng.integers(1, 21))
+        at = slice(i, i + k)
+        dense.frames(start[at], end[at], sender[at], payload[at], codes[at])
+        row_ptr, receivers, code = sparse_outcomes(codes[at])
+        order = np.concatenate([rng.permutation(np.arange(a, b)) for a, b in zip(row_ptr[:-1], row_ptr[1:])]
+                               + [np.zeros(0, dtype=np.int64)]).astype(np.int64)
+        cells.frames(start[at], end[at], sender[at], payload[at], (row_ptr, receivers[order], code[order]))
+        i += k
+    np.testing.assert_array_equal(dense.outcome_totals(), cells.outcome_totals())
+    dense.finish({})
+    cells.finish({})
+    assert_same_files(tmp_path / "dense.h5", tmp_path / "cells.h5")
+
+
+def test_bad_cells_are_refused(tmp_path: Path) -> None:
+    """Row pointers of the wrong length, not from 0 or decreasing, receivers out of range, lengths that disagree."""
+    rec = make(tmp_path / "x.h5")
+    t, s = np.zeros(2), np.zeros(2, dtype=np.int64)
+    r, c = np.array([1, 2], dtype=np.int32), np.array([0, 1], dtype=np.int8)
+    for ptr, receivers, message in ((np.array([0, 2]), r, r"row_ptr of shape \(3,\)"),
+                                    (np.array([1, 1, 2]), r, "from 0"),
+                                    (np.array([0, 2, 1]), r, "non-decreasing"),
+                                    (np.array([0, 1, 3]), r, r"shapes \(3,\), \(2,\), \(2,\)"),
+                                    (np.array([0, 1, 2]), np.array([1, 5], dtype=np.int32), r"\[0, 5\)")):
+        with pytest.raises(ValueError, match=message):
+            rec.frames(t, t, s, s, (ptr, receivers, c))
+    assert rec.n_frames == 0
+    rec.abort("failed", "test")
+
+
 @pytest.mark.parametrize(("row", "message"), [
     ((0.2, 0.1, 0, 10), "tx_start=0.2, tx_end=0.1"),
     ((0.0, 0.1, 5, 10), "sender=5"),

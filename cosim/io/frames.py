@@ -32,6 +32,21 @@ from cosim.radio.outcomes import FLAG_MEANINGS, N_OUTCOMES, Cells, Outcome, dens
 _BELOW = int(Outcome.BELOW_SENSITIVITY)
 
 
+AGENTS_PER_CHUNK_WRITTEN = 500
+MAX_CHUNKS_PER_WRITE = 16
+CELLS_PER_FRAME = 64
+"""Outcome cells buffered per frame to begin with (the buffer doubles when a block needs more)."""
+
+
+def chunks_per_write(n_agents: int) -> int:
+    """Chunks of frames buffered per write: 1 up to 999 agents, then one more per 500, at most 16.
+
+    A write costs a fixed ~0.1 ms of h5py and HDF5 calls per dataset (13 of them), and
+    frames come ~10 per agent per second: a large swarm writes several chunks per call.
+    """
+    return min(MAX_CHUNKS_PER_WRITE, max(1, n_agents // AGENTS_PER_CHUNK_WRITTEN))
+
+
 class FrameLog:
     """Buffers and datasets of the ``radio`` group, one row per frame.
 
@@ -54,14 +69,15 @@ class FrameLog:
         code = make_scale(g, "outcome_code", str_array([o.name.lower() for o in Outcome]))
         code.attrs["long_name"] = "outcome; label i stands for Outcome code i"
         self.row_shape = (n,)
-        self.rows = rows
+        self.rows = rows * chunks_per_write(n)
         self.k = self.written = 0
-        self.start, self.end = np.empty(rows), np.empty(rows)
-        self.sender = np.empty(rows, dtype="i4")
-        self.payload = np.empty(rows, dtype="i2")
-        self.ptr = np.zeros(rows + 1, dtype=np.int64)  # CSR row pointers of the buffered frames
-        self.cell_r = np.empty(16 * rows, dtype=np.int32)
-        self.cell_c = np.empty(16 * rows, dtype=np.int8)
+        self.start, self.end = np.empty(self.rows), np.empty(self.rows)
+        self.sender = np.empty(self.rows, dtype="i4")
+        self.payload = np.empty(self.rows, dtype="i2")
+        self.ptr = np.zeros(self.rows + 1, dtype=np.int64)  # CSR row pointers of the buffered frames
+        cells = self.rows * min(n, CELLS_PER_FRAME)  # a frame lists each agent at most once: never grows if n <= that
+        self.cell_r = np.empty(cells, dtype=np.int32)
+        self.cell_c = np.empty(cells, dtype=np.int8)
         self.totals = np.zeros((n, N_OUTCOMES), dtype="i8")
         self.dsets = _frame_vars(g, self.frame, rows)
         self.matrix = _outcome_matrix(g, self.frame, agent, rows) if store_matrix else None

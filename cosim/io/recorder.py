@@ -193,7 +193,7 @@ class Recorder:
         receivers = np.flatnonzero(outcomes != BELOW)
         fl.put_cells(i, np.array([len(receivers)]), receivers, outcomes[receivers])
         fl.k = i + 1
-        if fl.k == self._rows:
+        if fl.k == fl.rows:
             fl.flush()
             self._file.flush()
 
@@ -226,7 +226,7 @@ class Recorder:
         j, k = 0, len(sender)
         while j < k:  # a block may straddle the buffer's end: fill, write, go on
             j = fl.put(tx_start, tx_end, sender, payload_bytes, cells, j)
-            if fl.k == self._rows:
+            if fl.k == fl.rows:
                 fl.flush()
                 self._file.flush()
 
