@@ -101,8 +101,8 @@ def test_swarm_loop_equals_the_per_event_path(name: str) -> None:
     if name == "slotted_saturated":
         assert loop.firmware.slotted is not None and loop.firmware.slotted.n_reslots > 20
     if name == "refills_and_growth":
-        assert medium.slot_arrays[2].shape[1] > 16 and reference.firmware.n_sent > 120 * 64
-        assert medium.slot_arrays[2].shape[1] == reference.medium.slot_arrays[2].shape[1]
+        assert medium.slot_arrays[2].shape[0] > 16 and reference.firmware.n_sent > 120 * 64
+        assert medium.slot_arrays[2].shape[0] == reference.medium.slot_arrays[2].shape[0]
         assert loop.radio_loop.n_calls * 4 < loop.n_frames  # calls follow the world's events, not the frames
 
 

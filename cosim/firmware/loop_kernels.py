@@ -185,7 +185,7 @@ def run(limit: float, t_wake: float, deaf_s: float, state: LoopState, F: NDArray
             n_down += 1
     down = down_all[:n_down]
     indptr, indices = lp.csr[:n + 1], lp.csr[n + 1:]
-    cap = R.shape[1]
+    cap = R.shape[0]
     empty = np.empty(0, dtype=np.int64)
     no_draws = np.empty(0)
     p_loss = F[cap, rk.P_LOSS]

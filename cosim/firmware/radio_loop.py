@@ -90,7 +90,7 @@ class RadioLoop:
         L[lk.L_CULLED], L[lk.L_COUNT_OWN] = medium.culled, firmware.cfg.swarming.count_own_pulse
         L[lk.L_PAYLOAD], L[lk.L_N_FRAMES], L[lk.L_N_ENDED] = firmware.payload_bytes, medium.n_frames, medium.n_ended
         self._deaf_s = medium.deaf_s(firmware.payload_bytes)
-        slots = medium.slot_arrays[2].shape[1]
+        slots = medium.slot_arrays[2].shape[0]
         k, cells = BLOCK_FRAMES, max(BLOCK_CELLS, 2 * n)
         scratch = np.zeros((4, n), dtype=np.int64)  # delivered receivers, drones to rearm, dither cursors, down
         scratch[2] = DITHER_BLOCK
@@ -169,7 +169,7 @@ class RadioLoop:
             self._L[lk.L_STALE] = 0
         elif status == lk.NEED_SLOTS:
             self._medium.grow_slots()
-            slots = self._medium.slot_arrays[2].shape[1]
+            slots = self._medium.slot_arrays[2].shape[0]
             self._replace(slot_f=_grown(self._lp.slot_f, slots), slot_i=_grown(self._lp.slot_i, slots))
         elif status == lk.NEED_RESLOT_DRAWS:
             sl = self._fw.slotted

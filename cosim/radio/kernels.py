@@ -18,8 +18,9 @@ A call costs ~0.15 us per argument, so the state travels in four arrays
   how many cells it lists, ``I[2, :on]`` the slots on air in transmit order,
   ``I[3, :free]`` the free slots (a stack), ``I[4, s]`` how many of its cells
   hear it; column ``cap`` holds the counts: ``on``, ``free``, overlapping pairs so far;
-* ``R`` int8 (2, cap, n): ``R[0, s]`` 1 where slot ``s``'s frame is audible
-  (what it does to others), ``R[1, s]`` its RECEIVER_BUSY / COLLIDED marks;
+* ``R`` int8 (cap, n): ``R[s, r]`` slot ``s``'s state at receiver ``r``: :data:`HEARS`
+  (8) where its frame is audible (what it does to others), plus its RECEIVER_BUSY or
+  COLLIDED mark (the code, < 8), one byte so that a receiver costs one probe;
 * ``C`` int32 (cap, n): ``C[s, :I[1, s]]`` the receivers slot ``s`` lists, those
   that hear it first (``I[4, s]`` of them), then those only marked busy.
 
@@ -53,6 +54,9 @@ _FLYING = int(Status.FLYING)
 _DELIVERED, _COLLIDED = int(Outcome.DELIVERED), int(Outcome.COLLIDED)
 _LOST, _BUSY = int(Outcome.LOST), int(Outcome.RECEIVER_BUSY)
 _DOWN, _SENDER = int(Outcome.RECEIVER_DOWN), int(Outcome.SENDER)
+HEARS = 8
+"""Bit of ``R`` that says a frame is audible at a receiver (above every mark's code)."""
+_HEARS, _MARK = HEARS, HEARS - 1
 
 
 def empty_slots(cap: int, n: int, range2_m2: float, ramp_s: float, loss: float) -> Slots:
@@ -62,15 +66,15 @@ def empty_slots(cap: int, n: int, range2_m2: float, ramp_s: float, loss: float) 
     I = np.zeros((5, cap + 1), dtype=np.int64)
     I[FREE_ROW, :cap] = np.arange(cap - 1, -1, -1)  # popped from the end: slot 0 first
     I[N_FREE, cap] = cap
-    return F, I, np.zeros((2, cap, n), dtype=np.int8), np.zeros((cap, n), dtype=np.int32)
+    return F, I, np.zeros((cap, n), dtype=np.int8), np.zeros((cap, n), dtype=np.int32)
 
 
 def grown(F: FloatArray, I: Int64Array, R: Int8Array, C: Int32Array) -> Slots:
     """The slot arrays with twice the capacity, every slot kept where it is."""
-    cap, n = R.shape[1], R.shape[2]
+    cap, n = R.shape
     F2, I2, R2, C2 = empty_slots(2 * cap, n, *F[cap])
     F2[:cap] = F[:cap]
-    R2[:, :cap] = R
+    R2[:cap] = R
     C2[:cap] = C
     kept = [SENDER_ROW, CELLS_ROW, ON_AIR_ROW, HEARD_ROW]
     I2[kept, :cap] = I[kept, :cap]
@@ -94,7 +98,7 @@ def n_free(I: Int64Array) -> int:
 @internal
 def _audible_row(pos: FloatArray, sender: int, range2: float, cand: Int64Array, row: Int8Array,
                  cells: Int32Array) -> int:
-    """``row[r] = 1`` and ``r`` listed in ``cells`` where ``(dx dx + dy dy) + dz dz <= range2``; how many.
+    """``row[r] = HEARS`` and ``r`` listed in ``cells`` where ``(dx dx + dy dy) + dz dz <= range2``; how many.
 
     Over ``cand`` only, if it is not empty (``row`` is all zero on entry).
     """
@@ -104,7 +108,7 @@ def _audible_row(pos: FloatArray, sender: int, range2: float, cand: Int64Array, 
         for r in range(row.shape[0]):  # branch-free: the listing advances by the test's 0 or 1
             dx, dy, dz = pos[r, 0] - xs, pos[r, 1] - ys, pos[r, 2] - zs
             heard = 1 if dx * dx + dy * dy + dz * dz <= range2 else 0
-            row[r] = heard
+            row[r] = heard * _HEARS
             cells[m] = r
             m += heard
         return m
@@ -112,7 +116,7 @@ def _audible_row(pos: FloatArray, sender: int, range2: float, cand: Int64Array, 
         r = cand[k]
         dx, dy, dz = pos[r, 0] - xs, pos[r, 1] - ys, pos[r, 2] - zs
         heard = 1 if dx * dx + dy * dy + dz * dz <= range2 else 0
-        row[r] = heard
+        row[r] = heard * _HEARS
         cells[m] = r
         m += heard
     return m
@@ -122,29 +126,26 @@ def _audible_row(pos: FloatArray, sender: int, range2: float, cand: Int64Array, 
 def _collide(I: Int64Array, R: Int8Array, C: Int32Array, f: int, g: int) -> None:
     """COLLIDED in the marks of ``f`` and ``g`` where both are audible: their ascending audible listings merged."""
     cells_f, cells_g = C[f], C[g]
-    marks_f, marks_g = R[1, f], R[1, g]
+    state_f, state_g = R[f], R[g]
     n_f, n_g = I[HEARD_ROW, f], I[HEARD_ROW, g]
     i = j = 0
     while i < n_f and j < n_g:  # sequential reads of two short lists, not probes into (n,) rows
         a, b = cells_f[i], cells_g[j]
-        if a < b:
-            i += 1
-        elif b < a:
-            j += 1
-        else:
-            marks_f[a] = max(marks_f[a], _COLLIDED)
-            marks_g[a] = max(marks_g[a], _COLLIDED)
-            i += 1
-            j += 1
+        if a == b:  # rare: the only branch left (a branch on a < b mispredicts half the time)
+            state_f[a] = max(state_f[a], _HEARS | _COLLIDED)  # BUSY (HEARS | 4) outranks it
+            state_g[a] = max(state_g[a], _HEARS | _COLLIDED)
+        i += 1 if a <= b else 0
+        j += 1 if b <= a else 0
 
 
 @internal
 def _mark_busy(I: Int64Array, R: Int8Array, C: Int32Array, f: int, agent: int) -> None:
     """RECEIVER_BUSY at ``agent`` in the marks of ``f`` (BUSY outranks the only other mark, COLLIDED), listed."""
-    if R[0, f, agent] == 0 and R[1, f, agent] == 0:  # neither hears f nor is marked yet
+    state = R[f, agent]
+    if state == 0:  # neither hears f nor is marked yet
         C[f, I[CELLS_ROW, f]] = agent
         I[CELLS_ROW, f] += 1
-    R[1, f, agent] = _BUSY
+    R[f, agent] = (state & _HEARS) | _BUSY
 
 
 @internal
@@ -202,7 +203,7 @@ def transmit(
     """
     g = _take_slot(F, I, sender, now, deaf)
     if g >= 0:
-        n_heard = _audible_row(pos, sender, F[R.shape[1], P_RANGE2], cand, R[0, g], C[g])
+        n_heard = _audible_row(pos, sender, F[R.shape[0], P_RANGE2], cand, R[g], C[g])
         _go_on_air(F, I, R, C, g, n_heard)
     return g
 
@@ -216,9 +217,9 @@ def transmit_heard(heard: Int64Array, F: FloatArray, I: Int64Array, R: Int8Array
     """
     g = _take_slot(F, I, sender, now, deaf)
     if g >= 0:
-        row, cells = R[0, g], C[g]
+        row, cells = R[g], C[g]
         for k in range(heard.shape[0]):
-            row[heard[k]] = 1
+            row[heard[k]] = _HEARS
             cells[k] = heard[k]
         _go_on_air(F, I, R, C, g, heard.shape[0])
     return g
@@ -256,8 +257,8 @@ def end(
     BELOW_SENSITIVITY. ``down``: the agents whose radio is not up, ascending (``status`` != FLYING).
     ``u``: the frame's loss uniforms, shape (n,), read only if the loss probability is > 0.
     """
-    cap = R.shape[1]
-    row, marks, cells = R[0, g], R[1, g], C[g]
+    cap = R.shape[0]
+    state, cells = R[g], C[g]
     sender = I[SENDER_ROW, g]
     m = 0
     # precedence is the order of the codes (DOWN > BUSY > BELOW > COLLIDED > DELIVERED); the first
@@ -265,13 +266,13 @@ def end(
     n_heard, n_cells = I[HEARD_ROW, g], I[CELLS_ROW, g]
     for k in range(n_cells):
         r = cells[k]
-        code = max(_DOWN if status[r] != _FLYING else _DELIVERED, marks[r] if k < n_heard else _BUSY)
+        code = max(_DOWN if status[r] != _FLYING else _DELIVERED, (state[r] & _MARK) if k < n_heard else _BUSY)
         if r != sender:
             receivers[m], codes[m] = r, code
             m += 1
     for k in range(down.shape[0]):  # the receivers down that the frame does not list
         r = down[k]
-        if row[r] == 0 and marks[r] == 0 and r != sender:
+        if state[r] == 0 and r != sender:
             receivers[m], codes[m] = r, _DOWN
             m += 1
     p_loss = F[cap, P_LOSS]
@@ -279,10 +280,8 @@ def end(
         apply_loss(receivers[:m], codes[:m], u, p_loss)
     receivers[m], codes[m] = sender, _SENDER
     m += 1
-    for k in range(n_cells):  # the rows of a free slot are zero
-        r = cells[k]
-        row[r] = 0
-        marks[r] = 0
+    for k in range(n_cells):  # the row of a free slot is zero
+        state[cells[k]] = 0
     _free_slot(I, g)
     return m
 
