@@ -136,15 +136,19 @@ class FrameLog:
     def check_cells(self, k: int, cells: Cells) -> Cells:
         """Validate the CSR cells of ``k`` frames (codes are checked when written); return them."""
         row_ptr, receivers, codes = cells
-        n = self.row_shape[0]
         if (np.shape(row_ptr) != (k + 1,) or row_ptr[0] != 0 or np.any(np.diff(row_ptr) < 0)
                 or np.shape(receivers) != (row_ptr[k],) or np.shape(codes) != (row_ptr[k],)):
             raise ValueError(f"outcome cells of {k} frames need row_ptr of shape ({k + 1},), from 0, non-decreasing, "
                              f"and receivers and codes of its last value, got shapes {np.shape(row_ptr)}, "
                              f"{np.shape(receivers)}, {np.shape(codes)}, row_ptr {np.asarray(row_ptr)[:8].tolist()}")
+        self.check_receivers(receivers)
+        return row_ptr, receivers, codes
+
+    def check_receivers(self, receivers: NDArray[np.integer]) -> None:
+        """Raise the ValueError for receivers that are not agent indices."""
+        n = self.row_shape[0]
         if len(receivers) and not (0 <= receivers.min() and receivers.max() < n):
             raise ValueError(f"outcome cells: receivers must be in [0, {n}), got {receivers.min()}..{receivers.max()}")
-        return row_ptr, receivers, codes
 
     def put(
         self, tx_start: NDArray[np.float64], tx_end: NDArray[np.float64], sender: NDArray[np.integer],
@@ -167,14 +171,26 @@ class FrameLog:
     def put_cells(self, i: int, ends: NDArray[np.int64], receivers: NDArray[np.integer],
                   codes: NDArray[np.integer]) -> None:
         """Buffer the cells of frames ``i, i + 1, ...``: ``ends`` their cumulative cell counts, from the first."""
-        at = int(self.ptr[i])
-        need = at + len(receivers)
-        if need > len(self.cell_r):
-            self.cell_r = np.resize(self.cell_r, 2 * need)
-            self.cell_c = np.resize(self.cell_c, 2 * need)
-        self.cell_r[at:need] = receivers
-        self.cell_c[at:need] = codes
+        at = self._room(i, len(receivers))
+        self.cell_r[at:at + len(receivers)] = receivers
+        self.cell_c[at:at + len(receivers)] = codes
         self.ptr[i + 1:i + 1 + len(ends)] = at + ends
+
+    def put_row(self, i: int, receivers: NDArray[np.integer], codes: NDArray[np.integer]) -> None:
+        """Buffer the cells of frame ``i``, its receivers checked (ValueError naming the bad ones)."""
+        self.check_receivers(receivers)
+        at = self._room(i, len(receivers))
+        self.cell_r[at:at + len(receivers)] = receivers
+        self.cell_c[at:at + len(receivers)] = codes
+        self.ptr[i + 1] = at + len(receivers)
+
+    def _room(self, i: int, cells: int) -> int:
+        """Where frame ``i``'s cells go, the cell buffer grown to hold ``cells`` more."""
+        at = int(self.ptr[i])
+        if at + cells > len(self.cell_r):
+            self.cell_r = np.resize(self.cell_r, 2 * (at + cells))
+            self.cell_c = np.resize(self.cell_c, 2 * (at + cells))
+        return at
 
     def buffered(self) -> Cells:
         """The buffered frames' outcome cells (views)."""

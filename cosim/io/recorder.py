@@ -178,20 +178,29 @@ class Recorder:
             On an inverted interval, an unknown sender, a bad payload length
             or an ``outcomes`` array of the wrong shape or dtype.
         """
+        fl = self._frames
+        if outcomes.shape != fl.row_shape or outcomes.dtype.kind not in "iu":
+            self._check_open()
+            if not (tx_end >= tx_start and 0 <= sender < self._n and 0 <= payload_bytes <= h5.MAX_PAYLOAD):
+                fl.bad_frame(tx_start, tx_end, sender, payload_bytes)
+            fl.bad_outcomes(outcomes)
+        receivers = np.flatnonzero(outcomes != BELOW)
+        self._frame_cells(tx_start, tx_end, sender, payload_bytes, receivers, outcomes[receivers])
+
+    def _frame_cells(self, tx_start: float, tx_end: float, sender: int, payload_bytes: int,
+                     receivers: NDArray[np.integer], codes: NDArray[np.integer]) -> None:
+        """:meth:`frame` of a frame given by its cells (see :meth:`frames`), receivers checked here."""
         if self._closed:
             self._check_open()
         fl = self._frames
         i = fl.k
         if not (tx_end >= tx_start and 0 <= sender < self._n and 0 <= payload_bytes <= h5.MAX_PAYLOAD):
             fl.bad_frame(tx_start, tx_end, sender, payload_bytes)
-        if outcomes.shape != fl.row_shape or outcomes.dtype.kind not in "iu":
-            fl.bad_outcomes(outcomes)
         fl.start[i] = tx_start
         fl.end[i] = tx_end
         fl.sender[i] = sender
         fl.payload[i] = payload_bytes
-        receivers = np.flatnonzero(outcomes != BELOW)
-        fl.put_cells(i, np.array([len(receivers)]), receivers, outcomes[receivers])
+        fl.put_row(i, receivers, codes)
         fl.k = i + 1
         if fl.k == fl.rows:
             fl.flush()
@@ -217,9 +226,13 @@ class Recorder:
             As :meth:`frame`, for the first bad frame (none of the block is logged), or if the
             arrays' shapes disagree.
         """
-        if len(sender) == 1 and not isinstance(outcomes, tuple):  # scalar checks are cheaper than array ones
-            self.frame(tx_start[0], tx_end[0], sender[0], payload_bytes[0], outcomes[0])
-            return
+        if len(sender) == 1:  # the per-event path: scalar checks are cheaper than array ones
+            if not isinstance(outcomes, tuple):
+                self.frame(tx_start[0], tx_end[0], sender[0], payload_bytes[0], outcomes[0])
+                return
+            if len(outcomes[0]) == 2 and outcomes[0][0] == 0 and outcomes[0][1] == len(outcomes[1]) == len(outcomes[2]):
+                self._frame_cells(tx_start[0], tx_end[0], sender[0], payload_bytes[0], *outcomes[1:])
+                return
         self._check_open()
         fl = self._frames
         cells = fl.check_block(tx_start, tx_end, sender, payload_bytes, outcomes)

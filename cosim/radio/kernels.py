@@ -51,7 +51,7 @@ P_RANGE2, P_RAMP, P_LOSS = 0, 1, 2  # columns of F[cap]
 SENDER_ROW, CELLS_ROW, ON_AIR_ROW, FREE_ROW, HEARD_ROW = 0, 1, 2, 3, 4  # rows of I
 N_ON_AIR, N_FREE, N_OVERLAPS = 0, 1, 2  # rows of I[:, cap]
 _FLYING = int(Status.FLYING)
-_DELIVERED, _COLLIDED = int(Outcome.DELIVERED), int(Outcome.COLLIDED)
+_DELIVERED, _COLLIDED, _BELOW = int(Outcome.DELIVERED), int(Outcome.COLLIDED), int(Outcome.BELOW_SENSITIVITY)
 _LOST, _BUSY = int(Outcome.LOST), int(Outcome.RECEIVER_BUSY)
 _DOWN, _SENDER = int(Outcome.RECEIVER_DOWN), int(Outcome.SENDER)
 HEARS = 8
@@ -100,17 +100,22 @@ def _audible_row(pos: FloatArray, sender: int, range2: float, cand: Int64Array, 
                  cells: Int32Array) -> int:
     """``row[r] = HEARS`` and ``r`` listed in ``cells`` where ``(dx dx + dy dy) + dz dz <= range2``; how many.
 
-    Over ``cand`` only, if it is not empty (``row`` is all zero on entry).
+    Over ``cand`` only, if it is not empty (``row`` is all zero on entry). Without ``cand``,
+    a :func:`dense` frame is not listed.
     """
     xs, ys, zs = pos[sender, 0], pos[sender, 1], pos[sender, 2]
     m = 0
     if cand.shape[0] == 0:
-        for r in range(row.shape[0]):  # branch-free: the listing advances by the test's 0 or 1
+        for r in range(row.shape[0]):  # branch-free, so that it vectorises
             dx, dy, dz = pos[r, 0] - xs, pos[r, 1] - ys, pos[r, 2] - zs
             heard = 1 if dx * dx + dy * dy + dz * dz <= range2 else 0
             row[r] = heard * _HEARS
-            cells[m] = r
             m += heard
+        if not dense(m, row.shape[0]):  # a dense frame is read by whole rows: no listing
+            k = 0
+            for r in range(row.shape[0]):
+                cells[k] = r
+                k += 1 if row[r] != 0 else 0
         return m
     for k in range(cand.shape[0]):
         r = cand[k]
@@ -120,6 +125,15 @@ def _audible_row(pos: FloatArray, sender: int, range2: float, cand: Int64Array, 
         cells[m] = r
         m += heard
     return m
+
+
+@internal
+def dense(cells: int, n: int) -> bool:
+    """Whether ``cells`` of ``n`` receivers are many enough to read whole rows (an eighth): a collision domain.
+
+    The listings of a dense frame are not read (and, unculled, not written).
+    """
+    return 8 * cells > n
 
 
 @internal
@@ -136,6 +150,15 @@ def _collide(I: Int64Array, R: Int8Array, C: Int32Array, f: int, g: int) -> None
             state_g[a] = max(state_g[a], _HEARS | _COLLIDED)
         i += 1 if a <= b else 0
         j += 1 if b <= a else 0
+
+
+@internal
+def _collide_rows(state_f: Int8Array, state_g: Int8Array) -> None:
+    """:func:`_collide` over whole rows: COLLIDED wherever both have the HEARS bit."""
+    for r in range(state_f.shape[0]):
+        both = ((state_f[r] & state_g[r]) >> 3) * (_HEARS | _COLLIDED)  # states < 16: bit 3 is HEARS
+        state_f[r] = max(state_f[r], both)
+        state_g[r] = max(state_g[r], both)
 
 
 @internal
@@ -171,7 +194,7 @@ def _take_slot(F: FloatArray, I: Int64Array, sender: int, now: float, deaf: floa
 @internal
 def _go_on_air(F: FloatArray, I: Int64Array, R: Int8Array, C: Int32Array, g: int, n_heard: int) -> None:
     """Mark the overlaps of slot ``g`` (its ``n_heard`` audible cells listed) with every frame on air; put it on air."""
-    cap = I.shape[1] - 1
+    cap, n = I.shape[1] - 1, R.shape[1]
     I[HEARD_ROW, g] = I[CELLS_ROW, g] = n_heard
     t_request, t_start, t_end, sender = F[g, T_REQUEST], F[g, T_START], F[g, T_END], I[SENDER_ROW, g]
     n_on = I[N_ON_AIR, cap]
@@ -182,7 +205,10 @@ def _go_on_air(F: FloatArray, I: Int64Array, R: Int8Array, C: Int32Array, g: int
             continue
         if together(F, f, g):  # both collide
             I[N_OVERLAPS, cap] += 1
-            _collide(I, R, C, f, g)
+            if dense(I[HEARD_ROW, f] + n_heard, n):  # a collision domain: whole rows, which vectorises
+                _collide_rows(R[f], R[g])
+            else:
+                _collide(I, R, C, f, g)
         if t_request < f_end and f_start < t_end:  # g's sender deaf during f
             _mark_busy(I, R, C, f, sender)
         if f_req < t_end and t_start < f_end:  # f's sender deaf during g
@@ -258,12 +284,26 @@ def end(
     ``u``: the frame's loss uniforms, shape (n,), read only if the loss probability is > 0.
     """
     cap = R.shape[0]
-    state, cells = R[g], C[g]
+    p_loss = F[cap, P_LOSS]
     sender = I[SENDER_ROW, g]
+    if dense(I[CELLS_ROW, g], R.shape[1]):  # a collision domain: whole rows, which vectorise
+        m = _end_rows(status, R[g], sender, receivers, codes)
+    else:
+        m = _end_cells(status, down, R[g], C[g], I[HEARD_ROW, g], I[CELLS_ROW, g], sender, receivers, codes)
+    if p_loss > 0.0:
+        apply_loss(receivers[:m], codes[:m], u, p_loss)
+    receivers[m], codes[m] = sender, _SENDER
+    _free_slot(I, g)
+    return m + 1
+
+
+@internal
+def _end_cells(status: Int8Array, down: Int64Array, state: Int8Array, cells: Int32Array, n_heard: int,
+               n_cells: int, sender: int, receivers: Int32Array, codes: Int8Array) -> int:
+    """:func:`end`'s outcomes (the sender's left out) from the slot's listed cells, its row cleared; how many."""
     m = 0
     # precedence is the order of the codes (DOWN > BUSY > BELOW > COLLIDED > DELIVERED); the first
-    # I[HEARD_ROW] cells hear the frame (row 1), the others are only marked busy (row 0)
-    n_heard, n_cells = I[HEARD_ROW, g], I[CELLS_ROW, g]
+    # n_heard cells hear the frame, the others are only marked busy
     for k in range(n_cells):
         r = cells[k]
         code = max(_DOWN if status[r] != _FLYING else _DELIVERED, (state[r] & _MARK) if k < n_heard else _BUSY)
@@ -275,14 +315,24 @@ def end(
         if state[r] == 0 and r != sender:
             receivers[m], codes[m] = r, _DOWN
             m += 1
-    p_loss = F[cap, P_LOSS]
-    if p_loss > 0.0:
-        apply_loss(receivers[:m], codes[:m], u, p_loss)
-    receivers[m], codes[m] = sender, _SENDER
-    m += 1
     for k in range(n_cells):  # the row of a free slot is zero
         state[cells[k]] = 0
-    _free_slot(I, g)
+    return m
+
+
+@internal
+def _end_rows(status: Int8Array, state: Int8Array, sender: int, receivers: Int32Array, codes: Int8Array) -> int:
+    """:func:`_end_cells` over the whole row (the same outcomes, ascending): for frames most agents hear."""
+    for r in range(state.shape[0]):  # branch-free, so that it vectorises
+        st = state[r]
+        codes[r] = max(max(_DOWN if status[r] != _FLYING else _DELIVERED, _BELOW if st < _HEARS else _DELIVERED),
+                       st & _MARK)
+        state[r] = 0
+    m = 0
+    for r in range(state.shape[0]):  # compacted in place (m <= r)
+        code = codes[r]
+        receivers[m], codes[m] = r, code
+        m += 1 if code != _BELOW and r != sender else 0
     return m
 
 

@@ -44,7 +44,9 @@ swarm's frame ends and transmit timers run before the other events of their
 instant, and frames reach the block listeners a block at a time.)
 
 The outcome array is new for every frame and passed to all of that frame's
-listeners: a listener may keep it, but must not modify it (copy it first).
+listeners: a listener may keep it, but must not modify it (copy it first). Block
+listeners get the same outcomes sparse: the cells that are not BELOW_SENSITIVITY
+(:class:`~cosim.radio.base.FrameBlock`), which is all the compiled kernels compute.
 
 **Culling.** With ``radio.culling`` on (or "auto" for wide swarms of 1000 and
 more) a sender's row is computed over the candidates of a k-d tree
