@@ -29,7 +29,7 @@ from cosim.io.layout import (
 from cosim.io.links import LinkLog
 from cosim.radio.outcomes import FLAG_MEANINGS, N_OUTCOMES, Cells, Outcome, dense_outcomes, sparse_outcomes
 
-_BELOW = int(Outcome.BELOW_SENSITIVITY)
+BELOW = int(Outcome.BELOW_SENSITIVITY)
 
 
 AGENTS_PER_CHUNK_WRITTEN = 500
@@ -176,6 +176,21 @@ class FrameLog:
         self.cell_c[at:at + len(receivers)] = codes
         self.ptr[i + 1:i + 1 + len(ends)] = at + ends
 
+    def check_frame(self, tx_start: float, tx_end: float, sender: int, payload_bytes: int) -> None:
+        """Raise :meth:`bad_frame`'s ValueError if the frame's scalars are out of range."""
+        if not (tx_end >= tx_start and 0 <= sender < self.row_shape[0] and 0 <= payload_bytes <= MAX_PAYLOAD):
+            self.bad_frame(tx_start, tx_end, sender, payload_bytes)
+
+    def put_frame(self, tx_start: float, tx_end: float, sender: int, payload_bytes: int,
+                  receivers: NDArray[np.integer], codes: NDArray[np.integer]) -> bool:
+        """Buffer one frame given by its cells, checked (codes when written); whether the buffer is now full."""
+        self.check_frame(tx_start, tx_end, sender, payload_bytes)
+        i = self.k
+        self.start[i], self.end[i], self.sender[i], self.payload[i] = tx_start, tx_end, sender, payload_bytes
+        self.put_row(i, receivers, codes)
+        self.k = i + 1
+        return self.k == self.rows
+
     def put_row(self, i: int, receivers: NDArray[np.integer], codes: NDArray[np.integer]) -> None:
         """Buffer the cells of frame ``i``, its receivers checked (ValueError naming the bad ones)."""
         self.check_receivers(receivers)
@@ -246,10 +261,10 @@ def count_outcomes(cells: Cells, n_agents: int) -> tuple[NDArray[np.int64], NDAr
     code = codes.astype(np.int64)
     frame_i = np.repeat(np.arange(k), listed)
     per_frame = np.bincount(frame_i * N_OUTCOMES + code, minlength=k * N_OUTCOMES).reshape(k, N_OUTCOMES)
-    per_frame[:, _BELOW] += n_agents - listed
+    per_frame[:, BELOW] += n_agents - listed
     per_agent = np.bincount(receivers.astype(np.int64) * N_OUTCOMES + code, minlength=n_agents * N_OUTCOMES).reshape(
         n_agents, N_OUTCOMES)
-    per_agent[:, _BELOW] += k - np.bincount(receivers, minlength=n_agents)
+    per_agent[:, BELOW] += k - np.bincount(receivers, minlength=n_agents)
     return per_frame, per_agent
 
 

@@ -31,18 +31,17 @@ from numpy.typing import NDArray
 
 import cosim
 from cosim.io import layout as h5
-from cosim.io.frames import FrameLog, count_outcomes
+from cosim.io.frames import BELOW, FrameLog, count_outcomes
 from cosim.io.layout import Variable
 from cosim.io.samples import SampleLog
 from cosim.io.schema import mark_written
-from cosim.radio.outcomes import Cells, Outcome
+from cosim.radio.outcomes import Cells
 
 __all__ = ["SCHEMA_VERSION", "Recorder", "Variable"]
 
 SCHEMA_VERSION = 1
 """Version of the file layout written here (root attribute ``schema_version``)."""
 
-BELOW = int(Outcome.BELOW_SENSITIVITY)
 RESERVED_ROOT_ATTRS = frozenset({"status", "created_utc", "finished_utc", "error_message"})
 END_STATUSES = frozenset({"interrupted", "failed"})
 
@@ -168,9 +167,8 @@ class Recorder:
         tx_start, tx_end : start and end of the transmission, seconds.
         sender : index of the sending agent.
         payload_bytes : payload length, 0..32767.
-        outcomes : shape (n_agents,), integer :class:`Outcome` codes. Code
-            values are checked when the block is written (that keeps this
-            call cheap), so a bad code raises from a later call.
+        outcomes : shape (n_agents,), integer :class:`Outcome` codes. Code values are checked when
+            the block is written (that keeps this call cheap), so a bad code raises from a later call.
 
         Raises
         ------
@@ -181,29 +179,17 @@ class Recorder:
         fl = self._frames
         if outcomes.shape != fl.row_shape or outcomes.dtype.kind not in "iu":
             self._check_open()
-            if not (tx_end >= tx_start and 0 <= sender < self._n and 0 <= payload_bytes <= h5.MAX_PAYLOAD):
-                fl.bad_frame(tx_start, tx_end, sender, payload_bytes)
+            fl.check_frame(tx_start, tx_end, sender, payload_bytes)
             fl.bad_outcomes(outcomes)
         receivers = np.flatnonzero(outcomes != BELOW)
         self._frame_cells(tx_start, tx_end, sender, payload_bytes, receivers, outcomes[receivers])
 
     def _frame_cells(self, tx_start: float, tx_end: float, sender: int, payload_bytes: int,
                      receivers: NDArray[np.integer], codes: NDArray[np.integer]) -> None:
-        """:meth:`frame` of a frame given by its cells (see :meth:`frames`), receivers checked here."""
-        if self._closed:
-            self._check_open()
-        fl = self._frames
-        i = fl.k
-        if not (tx_end >= tx_start and 0 <= sender < self._n and 0 <= payload_bytes <= h5.MAX_PAYLOAD):
-            fl.bad_frame(tx_start, tx_end, sender, payload_bytes)
-        fl.start[i] = tx_start
-        fl.end[i] = tx_end
-        fl.sender[i] = sender
-        fl.payload[i] = payload_bytes
-        fl.put_row(i, receivers, codes)
-        fl.k = i + 1
-        if fl.k == fl.rows:
-            fl.flush()
+        """:meth:`frame` of a frame given by its cells (see :meth:`frames`)."""
+        self._check_open()
+        if self._frames.put_frame(tx_start, tx_end, sender, payload_bytes, receivers, codes):
+            self._frames.flush()
             self._file.flush()
 
     def frames(
@@ -216,9 +202,8 @@ class Recorder:
         ----------
         tx_start, tx_end : shape (k,), seconds.
         sender, payload_bytes : shape (k,), integer arrays.
-        outcomes : shape (k, n_agents), integer :class:`Outcome` codes, or the same as CSR cells
-            ``(row_ptr, receivers, codes)`` (:class:`~cosim.radio.base.FrameBlock`: each receiver at most
-            once per frame, every other one BELOW_SENSITIVITY); codes are checked when written, as in :meth:`frame`.
+        outcomes : shape (k, n_agents), integer :class:`Outcome` codes, or CSR cells ``(row_ptr, receivers, codes)``
+            (:class:`~cosim.radio.base.FrameBlock`); codes are checked when written, as in :meth:`frame`.
 
         Raises
         ------
@@ -230,8 +215,9 @@ class Recorder:
             if not isinstance(outcomes, tuple):
                 self.frame(tx_start[0], tx_end[0], sender[0], payload_bytes[0], outcomes[0])
                 return
-            if len(outcomes[0]) == 2 and outcomes[0][0] == 0 and outcomes[0][1] == len(outcomes[1]) == len(outcomes[2]):
-                self._frame_cells(tx_start[0], tx_end[0], sender[0], payload_bytes[0], *outcomes[1:])
+            row_ptr, receivers, codes = outcomes
+            if len(row_ptr) == 2 and row_ptr[0] == 0 and row_ptr[1] == len(receivers) == len(codes):
+                self._frame_cells(tx_start[0], tx_end[0], sender[0], payload_bytes[0], receivers, codes)
                 return
         self._check_open()
         fl = self._frames
