@@ -199,7 +199,7 @@ def test_below_sensitivity_far_away_and_inaudible_frames_do_not_collide(physical
     h = Harness([*NEAR[:3], far], RadioConfig(), physical)
     h.send_at(0.0, 0, 20)
     h.send_at(10e-6, 3, 20)  # overlaps frame 0 on air, but inaudible near the origin
-    assert h.outcomes().tolist() == [[S, D, D, BUSY], [BUSY, B, B, S]]  # busy outranks below-sensitivity
+    assert h.outcomes().tolist() == [[S, D, D, B], [B, B, B, S]]  # below-sensitivity outranks busy
 
 
 def test_receiver_down_is_evaluated_at_the_end(physical: type) -> None:

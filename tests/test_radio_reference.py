@@ -178,7 +178,7 @@ def test_loss_draws_follow_end_order(kind: type) -> None:
     draws = {f: rng.random(4) for f in run.report_order}
     hears = {0: 2, 1: 3}
     for f, frame in enumerate(run.frames):
-        want = [BUSY, BUSY, B, B]
+        want = [B, B, B, B]  # each sender is deaf during the other's frame, which never reaches it
         want[frame.sender] = S
         want[hears[f]] = L if draws[f][hears[f]] < 0.5 else D
         assert run.outcomes[f].tolist() == want

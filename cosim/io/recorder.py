@@ -173,8 +173,7 @@ class Recorder:
         Raises
         ------
         ValueError
-            On an inverted interval, an unknown sender, a bad payload length
-            or an ``outcomes`` array of the wrong shape or dtype.
+            On an inverted interval, an unknown sender, a bad payload length or a bad ``outcomes`` shape or dtype.
         """
         fl = self._frames
         if outcomes.shape != fl.row_shape or outcomes.dtype.kind not in "iu":
@@ -208,8 +207,7 @@ class Recorder:
         Raises
         ------
         ValueError
-            As :meth:`frame`, for the first bad frame (none of the block is logged), or if the
-            arrays' shapes disagree.
+            As :meth:`frame`, for the first bad frame (none of the block is logged), or if the shapes disagree.
         """
         if len(sender) == 1:  # the per-event path: scalar checks are cheaper than array ones
             if not isinstance(outcomes, tuple):

@@ -114,7 +114,6 @@ class Medium(Protocol):
 
 
 SENDER = np.int8(Outcome.SENDER)
-BELOW = np.int8(Outcome.BELOW_SENSITIVITY)
 FLYING = int(Status.FLYING)
 # Status code -> RECEIVER_DOWN contribution: one take() per frame instead of compare + where.
 DOWN_BY_STATUS = np.full(max(Status) + 1, Outcome.RECEIVER_DOWN, dtype=np.int8)
@@ -238,15 +237,14 @@ class MediumBase:
             _, receivers, codes = sparse_outcomes(out[None, :])
             self._report_block_of(frame, receivers, codes)
 
-    def _report_cells(self, frame: Frame, receivers: NDArray[np.int32], codes: OutcomeArray) -> None:
-        """:meth:`_report` of a frame given by its cells not BELOW_SENSITIVITY (see :class:`FrameBlock`)."""
-        if self._listeners:
-            out = np.full(self._state.n_agents, BELOW, dtype=np.int8)
-            out[receivers] = codes
-            for listener in self._listeners:
-                listener(frame, out)
+    def _report_cells(self, frame: Frame, receivers: NDArray[np.int32], codes: OutcomeArray, m: int,
+                      row: OutcomeArray) -> None:
+        """:meth:`_report` of a frame given by its first ``m`` cells (see :class:`FrameBlock`) and, if it has
+        frame listeners, its outcome row too."""
+        for listener in self._listeners:
+            listener(frame, row)
         if self._block_listeners:
-            self._report_block_of(frame, receivers, codes)
+            self._report_block_of(frame, receivers[:m], codes[:m])
 
     def _report_block_of(self, frame: Frame, receivers: NDArray[np.int32], codes: OutcomeArray) -> None:
         one = self._one

@@ -22,11 +22,12 @@ from cosim.config.models import RadioConfig
 from cosim.core.jit import kernel, use_compiled
 from cosim.core.state import SwarmState
 from cosim.radio import kernels
-from cosim.radio.base import FLYING, Frame, FrameListener, PhysicalBase
+from cosim.radio.base import Frame, FrameListener, PhysicalBase
 from cosim.radio.channel import squared_audible_range_m2
 
 _EVERYONE = np.empty(0, dtype=np.int64)  # "no candidate list": the kernel tests every agent
 NO_DRAWS = np.empty(0)
+NO_ROW = np.empty(0, dtype=np.int8)  # no frame listener: the kernel writes no outcome row
 INITIAL_SLOTS = 16
 
 
@@ -50,12 +51,13 @@ class CompiledMedium(PhysicalBase):
         super().__init__(env, radio, state, rng)
         self.compiled = use_compiled(compiled)
         self._transmit = kernel(kernels.transmit, self.compiled)
-        self._end_kernel = kernel(kernels.end, self.compiled)
+        self._end_kernel = kernel(kernels.end_row, self.compiled)
         self._F, self._I, self._R, self._C = kernels.empty_slots(
             INITIAL_SLOTS, self._n, squared_audible_range_m2(radio), self._ramp,
             self._loss if self.loss_in_kernel else 0.0)
         self._receivers = np.empty(self._n, dtype=np.int32)  # one frame's listed cells (see kernels.end)
         self._codes = np.empty(self._n, dtype=np.int8)
+        self._down = np.empty(self._n, dtype=np.int64)
         self._frames: list[Frame | None] = [None] * INITIAL_SLOTS
         self._owner: str | None = None
 
@@ -178,14 +180,13 @@ class CompiledMedium(PhysicalBase):
         """End event of one frame: its outcomes in one kernel call, then the listeners."""
         slot = cast(int, event.value)
         u = self._draws.next() if self._loss > 0.0 else NO_DRAWS
-        m = self._end_cells(slot, u)
+        row = np.empty(self._n, dtype=np.int8) if self._listeners else NO_ROW  # new for every frame
+        m = self._end_cells(slot, u, row)
         self._n_ended += 1
         # the slot's frame stays until the slot is reused
-        self._report_cells(cast(Frame, self._frames[slot]), self._receivers[:m], self._codes[:m])
+        self._report_cells(cast(Frame, self._frames[slot]), self._receivers, self._codes, m, row)
 
-    def _end_cells(self, slot: int, u: NDArray[np.float64]) -> int:
-        """:func:`kernels.end` of ``slot`` into the cell buffers; how many cells it listed."""
-        status = self._state.status
-        down = np.flatnonzero(status != FLYING)
-        return int(self._end_kernel(status, down, u, self._F, self._I, self._R, self._C, slot, self._receivers,
-                                    self._codes))
+    def _end_cells(self, slot: int, u: NDArray[np.float64], row: NDArray[np.int8]) -> int:
+        """:func:`kernels.end_row` of ``slot`` into the cell buffers (and ``row``, if not empty); how many cells."""
+        return self._end_kernel(self._state.status, u, self._F, self._I, self._R, self._C, slot, self._receivers,
+                                self._codes, self._down, row)

@@ -57,7 +57,6 @@ from cosim.radio.links import (
 from cosim.radio.outcomes import Outcome
 
 _DELIVERED, _COLLIDED = np.int8(Outcome.DELIVERED), np.int8(Outcome.COLLIDED)
-_BELOW = np.int8(Outcome.BELOW_SENSITIVITY)
 _BURST, _OTHER = np.int8(Outcome.BURST_LOST), np.int8(Outcome.OTHER_CHANNEL)
 
 
@@ -185,9 +184,8 @@ class FidelityMedium(CompiledMedium):
         """End event: the kernel's outcomes, then other channels, capture, loss and the link chains."""
         slot = cast(int, event.value)
         frame, link, others = cast(Frame, self._frames[slot]), cast(LinkRow, self._links[slot]), self._others[slot]
-        m = self._end_cells(slot, NO_DRAWS)
-        out = np.full(self._n, _BELOW, dtype=np.int8)
-        out[self._receivers[:m]] = self._codes[:m]
+        out = np.empty(self._n, dtype=np.int8)
+        self._end_cells(slot, NO_DRAWS, out)
         out[self._elsewhere[self.channel[frame.sender]]] = _OTHER
         if self._capture is not None and others:
             self._resolve_capture(out, link, others)

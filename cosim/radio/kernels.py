@@ -14,19 +14,19 @@ A call costs ~0.15 us per argument, so the state travels in four arrays
 * ``F`` float64 (cap + 1, 3): row ``s`` holds slot ``s``'s t_request,
   t_start, t_end (s); row ``cap`` the parameters (squared range m^2, ramp-up
   s, loss probability);
-* ``I`` int64 (5, cap + 1): ``I[0, s]`` slot ``s``'s sender, ``I[1, s]``
+* ``I`` int64 (4, cap + 1): ``I[0, s]`` slot ``s``'s sender, ``I[1, s]``
   how many cells it lists, ``I[2, :on]`` the slots on air in transmit order,
-  ``I[3, :free]`` the free slots (a stack), ``I[4, s]`` how many of its cells
-  hear it; column ``cap`` holds the counts: ``on``, ``free``, overlapping pairs so far;
+  ``I[3, :free]`` the free slots (a stack); column ``cap`` holds the counts: ``on``,
+  ``free``, overlapping pairs so far;
 * ``R`` int8 (cap, n): ``R[s, r]`` slot ``s``'s state at receiver ``r``: :data:`HEARS`
-  (8) where its frame is audible (what it does to others), plus its RECEIVER_BUSY or
-  COLLIDED mark (the code, < 8), one byte so that a receiver costs one probe;
-* ``C`` int32 (cap, n): ``C[s, :I[1, s]]`` the receivers slot ``s`` lists, those
-  that hear it first (``I[4, s]`` of them), then those only marked busy.
+  (8) where its frame is audible, plus its RECEIVER_BUSY or COLLIDED mark (the code,
+  < 8), one byte so that a receiver costs one probe;
+* ``C`` int32 (cap, n): ``C[s, :I[1, s]]`` the receivers that hear slot ``s``, ascending.
 
-Every cell of a frame that is not listed is BELOW_SENSITIVITY unless its receiver is
-down, so a frame costs its listed cells, not ``n``: the rows of a free slot are all
-zero, a transmit writes its audible cells and marks, the end reads and clears them.
+A receiver the frame does not reach is BELOW_SENSITIVITY whatever it does (only RECEIVER_DOWN
+ranks above it), so only the receivers that hear a frame carry marks and are listed: a frame
+costs its neighbours, not ``n``. The rows of a free slot are all zero, a transmit writes its
+audible cells and marks, the end reads and clears them.
 A slot is taken at transmit and given back by its end event; the caller grows
 the arrays (:func:`grown`) when no slot is free.
 """
@@ -48,7 +48,7 @@ Slots = tuple[FloatArray, Int64Array, Int8Array, Int32Array]
 
 T_REQUEST, T_START, T_END = 0, 1, 2  # columns of F
 P_RANGE2, P_RAMP, P_LOSS = 0, 1, 2  # columns of F[cap]
-SENDER_ROW, CELLS_ROW, ON_AIR_ROW, FREE_ROW, HEARD_ROW = 0, 1, 2, 3, 4  # rows of I
+SENDER_ROW, CELLS_ROW, ON_AIR_ROW, FREE_ROW = 0, 1, 2, 3  # rows of I
 N_ON_AIR, N_FREE, N_OVERLAPS = 0, 1, 2  # rows of I[:, cap]
 _FLYING = int(Status.FLYING)
 _DELIVERED, _COLLIDED, _BELOW = int(Outcome.DELIVERED), int(Outcome.COLLIDED), int(Outcome.BELOW_SENSITIVITY)
@@ -63,7 +63,7 @@ def empty_slots(cap: int, n: int, range2_m2: float, ramp_s: float, loss: float) 
     """``(F, I, R, C)`` with ``cap`` free slots for ``n`` agents and the given parameters."""
     F = np.zeros((cap + 1, 3))
     F[cap] = range2_m2, ramp_s, loss
-    I = np.zeros((5, cap + 1), dtype=np.int64)
+    I = np.zeros((4, cap + 1), dtype=np.int64)
     I[FREE_ROW, :cap] = np.arange(cap - 1, -1, -1)  # popped from the end: slot 0 first
     I[N_FREE, cap] = cap
     return F, I, np.zeros((cap, n), dtype=np.int8), np.zeros((cap, n), dtype=np.int32)
@@ -76,7 +76,7 @@ def grown(F: FloatArray, I: Int64Array, R: Int8Array, C: Int32Array) -> Slots:
     F2[:cap] = F[:cap]
     R2[:cap] = R
     C2[:cap] = C
-    kept = [SENDER_ROW, CELLS_ROW, ON_AIR_ROW, HEARD_ROW]
+    kept = [SENDER_ROW, CELLS_ROW, ON_AIR_ROW]
     I2[kept, :cap] = I[kept, :cap]
     free = int(I[N_FREE, cap])
     I2[FREE_ROW, :cap] = np.arange(2 * cap - 1, cap - 1, -1)  # the new slots, then the old free ones
@@ -141,7 +141,7 @@ def _collide(I: Int64Array, R: Int8Array, C: Int32Array, f: int, g: int) -> None
     """COLLIDED in the marks of ``f`` and ``g`` where both are audible: their ascending audible listings merged."""
     cells_f, cells_g = C[f], C[g]
     state_f, state_g = R[f], R[g]
-    n_f, n_g = I[HEARD_ROW, f], I[HEARD_ROW, g]
+    n_f, n_g = I[CELLS_ROW, f], I[CELLS_ROW, g]
     i = j = 0
     while i < n_f and j < n_g:  # sequential reads of two short lists, not probes into (n,) rows
         a, b = cells_f[i], cells_g[j]
@@ -162,13 +162,9 @@ def _collide_rows(state_f: Int8Array, state_g: Int8Array) -> None:
 
 
 @internal
-def _mark_busy(I: Int64Array, R: Int8Array, C: Int32Array, f: int, agent: int) -> None:
-    """RECEIVER_BUSY at ``agent`` in the marks of ``f`` (BUSY outranks the only other mark, COLLIDED), listed."""
-    state = R[f, agent]
-    if state == 0:  # neither hears f nor is marked yet
-        C[f, I[CELLS_ROW, f]] = agent
-        I[CELLS_ROW, f] += 1
-    R[f, agent] = (state & _HEARS) | _BUSY
+def _mark_busy(R: Int8Array, f: int, agent: int) -> None:
+    """RECEIVER_BUSY at ``agent`` in the marks of ``f`` if it hears ``f`` (BUSY outranks COLLIDED, the other mark)."""
+    R[f, agent] = _HEARS | _BUSY if R[f, agent] != 0 else 0
 
 
 @internal
@@ -195,7 +191,7 @@ def _take_slot(F: FloatArray, I: Int64Array, sender: int, now: float, deaf: floa
 def _go_on_air(F: FloatArray, I: Int64Array, R: Int8Array, C: Int32Array, g: int, n_heard: int) -> None:
     """Mark the overlaps of slot ``g`` (its ``n_heard`` audible cells listed) with every frame on air; put it on air."""
     cap, n = I.shape[1] - 1, R.shape[1]
-    I[HEARD_ROW, g] = I[CELLS_ROW, g] = n_heard
+    I[CELLS_ROW, g] = n_heard
     t_request, t_start, t_end, sender = F[g, T_REQUEST], F[g, T_START], F[g, T_END], I[SENDER_ROW, g]
     n_on = I[N_ON_AIR, cap]
     for k in range(n_on):
@@ -205,14 +201,14 @@ def _go_on_air(F: FloatArray, I: Int64Array, R: Int8Array, C: Int32Array, g: int
             continue
         if together(F, f, g):  # both collide
             I[N_OVERLAPS, cap] += 1
-            if dense(I[HEARD_ROW, f] + n_heard, n):  # a collision domain: whole rows, which vectorises
+            if dense(I[CELLS_ROW, f] + n_heard, n):  # a collision domain: whole rows, which vectorises
                 _collide_rows(R[f], R[g])
             else:
                 _collide(I, R, C, f, g)
         if t_request < f_end and f_start < t_end:  # g's sender deaf during f
-            _mark_busy(I, R, C, f, sender)
+            _mark_busy(R, f, sender)
         if f_req < t_end and t_start < f_end:  # f's sender deaf during g
-            _mark_busy(I, R, C, g, I[SENDER_ROW, f])
+            _mark_busy(R, g, I[SENDER_ROW, f])
     I[ON_AIR_ROW, n_on] = g
     I[N_ON_AIR, cap] = n_on + 1
 
@@ -289,7 +285,7 @@ def end(
     if dense(I[CELLS_ROW, g], R.shape[1]):  # a collision domain: whole rows, which vectorise
         m = _end_rows(status, R[g], sender, receivers, codes)
     else:
-        m = _end_cells(status, down, R[g], C[g], I[HEARD_ROW, g], I[CELLS_ROW, g], sender, receivers, codes)
+        m = _end_cells(status, down, R[g], C[g], I[CELLS_ROW, g], sender, receivers, codes)
     if p_loss > 0.0:
         apply_loss(receivers[:m], codes[:m], u, p_loss)
     receivers[m], codes[m] = sender, _SENDER
@@ -297,16 +293,37 @@ def end(
     return m + 1
 
 
+@jit
+def end_row(
+    status: Int8Array, u: FloatArray, F: FloatArray, I: Int64Array, R: Int8Array, C: Int32Array, g: int,
+    receivers: Int32Array, codes: Int8Array, down: Int64Array, row: Int8Array,
+) -> int:
+    """:func:`end` for a per-event medium, which keeps no list of the agents down: it finds them here.
+
+    ``down``: scratch room for ``n`` agents. ``row``: shape (n,), or empty: if not empty, the
+    frame's outcomes are also written there as a row (BELOW_SENSITIVITY where not listed).
+    """
+    n_down = 0
+    for r in range(status.shape[0]):
+        if status[r] != _FLYING:
+            down[n_down] = r
+            n_down += 1
+    m = end(status, down[:n_down], u, F, I, R, C, g, receivers, codes)
+    if row.shape[0] > 0:
+        row[:] = _BELOW
+        for k in range(m):
+            row[receivers[k]] = codes[k]
+    return m
+
+
 @internal
-def _end_cells(status: Int8Array, down: Int64Array, state: Int8Array, cells: Int32Array, n_heard: int,
-               n_cells: int, sender: int, receivers: Int32Array, codes: Int8Array) -> int:
+def _end_cells(status: Int8Array, down: Int64Array, state: Int8Array, cells: Int32Array, n_cells: int,
+               sender: int, receivers: Int32Array, codes: Int8Array) -> int:
     """:func:`end`'s outcomes (the sender's left out) from the slot's listed cells, its row cleared; how many."""
     m = 0
-    # precedence is the order of the codes (DOWN > BUSY > BELOW > COLLIDED > DELIVERED); the first
-    # n_heard cells hear the frame, the others are only marked busy
-    for k in range(n_cells):
+    for k in range(n_cells):  # they hear the frame: DOWN > BUSY > COLLIDED > DELIVERED, the order of the codes
         r = cells[k]
-        code = max(_DOWN if status[r] != _FLYING else _DELIVERED, (state[r] & _MARK) if k < n_heard else _BUSY)
+        code = max(_DOWN if status[r] != _FLYING else _DELIVERED, state[r] & _MARK)
         if r != sender:
             receivers[m], codes[m] = r, code
             m += 1
@@ -323,7 +340,7 @@ def _end_cells(status: Int8Array, down: Int64Array, state: Int8Array, cells: Int
 @internal
 def _end_rows(status: Int8Array, state: Int8Array, sender: int, receivers: Int32Array, codes: Int8Array) -> int:
     """:func:`_end_cells` over the whole row (the same outcomes, ascending): for frames most agents hear."""
-    for r in range(state.shape[0]):  # branch-free, so that it vectorises
+    for r in range(state.shape[0]):  # branch-free, so that it vectorises; marks only where it is heard
         st = state[r]
         codes[r] = max(max(_DOWN if status[r] != _FLYING else _DELIVERED, _BELOW if st < _HEARS else _DELIVERED),
                        st & _MARK)

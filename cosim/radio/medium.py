@@ -15,9 +15,9 @@ Model (no carrier sense, no ACK, every frame broadcast to every agent):
   is unchanged: whoever moves the agents must bump it.
 * Outcome of frame ``f`` at agent ``r``, first match wins (see
   :class:`~cosim.radio.outcomes.Outcome`): SENDER; RECEIVER_DOWN if ``r``'s
-  radio is not up when ``f``'s end event runs; RECEIVER_BUSY if a deaf
-  interval of ``r`` overlaps ``f``'s on-air interval; BELOW_SENSITIVITY;
-  COLLIDED if another frame audible at ``r`` overlaps ``f`` on air; LOST with
+  radio is not up when ``f``'s end event runs; BELOW_SENSITIVITY if ``f`` is not
+  audible at ``r``; RECEIVER_BUSY if a deaf interval of ``r`` overlaps ``f``'s
+  on-air interval; COLLIDED if another frame audible at ``r`` overlaps ``f`` on air; LOST with
   probability ``radio.loss_probability``; else DELIVERED.
 * Intervals overlap strictly: ``[a0, a1]`` and ``[b0, b1]`` overlap iff
   ``a0 < b1 and b0 < a1``; back-to-back frames do not collide.

@@ -12,9 +12,10 @@ class Outcome(IntEnum):
     """What happened to one frame at one agent.
 
     When several causes apply, the first in this precedence wins:
-    SENDER, OTHER_CHANNEL, RECEIVER_DOWN, RECEIVER_BUSY, BELOW_SENSITIVITY,
-    COLLIDED, LOST, BURST_LOST, DELIVERED. (A receiver that was not listening
-    cannot also have collided.) LOST is the independent random loss
+    SENDER, OTHER_CHANNEL, RECEIVER_DOWN, BELOW_SENSITIVITY, RECEIVER_BUSY,
+    COLLIDED, LOST, BURST_LOST, DELIVERED. (A frame too weak to reach a radio is
+    never seen by it, whatever that radio does; a receiver that was not
+    listening cannot also have collided.) LOST is the independent random loss
     (``radio.loss_probability``), BURST_LOST the Gilbert-Elliott loss of the
     link's current state; OTHER_CHANNEL marks a receiver tuned to another radio
     channel. The last two never occur unless those options are on; they come

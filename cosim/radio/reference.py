@@ -176,10 +176,10 @@ class PerReceiverMedium(MediumBase):
             code = Outcome.OTHER_CHANNEL
         elif self._state.status[r] != _FLYING:  # SwarmState.radio_up for one agent (an int: IntEnum compares slowly)
             code = Outcome.RECEIVER_DOWN
+        elif not x.audible:  # never reaches this radio, whatever it does
+            code = Outcome.BELOW_SENSITIVITY
         elif x.busy:
             code = Outcome.RECEIVER_BUSY
-        elif not x.audible:
-            code = Outcome.BELOW_SENSITIVITY
         elif x.collided and not self._captured(x):
             code = Outcome.COLLIDED
         elif pending.u is not None and pending.u[r] < p:
