@@ -38,3 +38,15 @@ def test_summary_reports_a_multi_hop_topology_with_hidden_terminals(range_limite
     assert 100 * 3 < s["heard_edges_mean"] < 100 * 20  # 3..20 neighbours per drone
     assert s["hidden_pairs_mean"] > 100
     assert s["delivered_fraction_all"] < 0.2  # most of the swarm is out of range of any one sender
+
+
+def test_link_table_max_rows_is_a_config_key_and_passing_it_warns(range_limited: Path, tmp_path: Path) -> None:
+    """record.link_table_max_rows bounds the table: the windows before it are kept, a warning names the key."""
+    whole = open_radio(range_limited)
+    first = int((whole["link_window"] == 0).sum())  # the rows of window 0
+    with pytest.warns(UserWarning, match="would pass record.link_table_max_rows"):
+        path = run_cli(CONFIGS / "range_limited_n100.toml", tmp_path, f"record.link_table_max_rows={first}",
+                       duration=3.0)
+    radio = open_radio(path)
+    assert radio.attrs["link_table"] == "truncated before window 1"
+    assert radio.sizes["link"] == first and set(radio["link_window"].values.tolist()) == {0}

@@ -425,7 +425,8 @@ def test_link_table_stops_at_its_row_bound(tmp_path: Path) -> None:
     from cosim.io.layout import LinkSpec
 
     path = tmp_path / "links.h5"
-    _link_run(path, 1000, rows=100, links=LinkSpec(window_s=1.0, max_rows=40))
+    with pytest.warns(UserWarning, match=r"window 1 \(1 s\) would pass record.link_table_max_rows = 40"):
+        _link_run(path, 1000, rows=100, links=LinkSpec(window_s=1.0, max_rows=40))
     with h5py.File(path, "r") as f:
         assert f["radio"].attrs["link_table"].startswith("truncated before window")
         assert 0 < f["radio/link"].shape[0] <= 40

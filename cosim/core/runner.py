@@ -36,6 +36,7 @@ from cosim.core.model import RunModel
 from cosim.core.rng import new_entropy
 from cosim.core.world import World
 from cosim.io import provenance
+from cosim.io.layout import LinkSpec
 from cosim.io.recorder import Recorder
 from cosim.radio.outcomes import FLAG_MEANINGS, Outcome
 
@@ -142,7 +143,7 @@ def _record(loaded: LoadedConfig, model: RunModel, final: Path, entropy: int, wa
         git = pool.submit(provenance.git_state)
         try:
             recorder = Recorder(final, model.ids, model.variables(), store_outcome_matrix=store_matrix,
-                                root_attrs=attrs)
+                                root_attrs=attrs, links=LinkSpec(max_rows=cfg.record.link_table_max_rows))
         except OSError as exc:
             raise OutputError(f"{part}: cannot create the result file ({_reason(exc)})") from None
         git_state = git.result()

@@ -20,16 +20,18 @@ SIGKILLed run's file lacks up to ``CHUNK_ROWS - 1`` rows of its last windows
 
 The table is what the who-hears-whom graphs of a range-limited swarm need
 when the outcome matrix is too big to keep (N = 1000 at 10 Hz: 6e8 cells per
-minute, but ~1e4 links per window). Its size is bounded: once ``max_rows``
-would be exceeded (a large swarm in one collision domain hears on every
-pair), no further windows are counted or written and the group attribute
-``link_table`` says ``truncated``. Frames arrive as CSR cells
+minute, but ~1e4 links per window): rows exist only for links that carried a
+frame in the window. Its size is bounded by ``record.link_table_max_rows``: once
+a window would pass it (a large swarm in one collision domain hears on every
+pair), no further windows are counted or written, the group attribute
+``link_table`` says ``truncated before window ...`` and a warning says so. Frames arrive as CSR cells
 (:class:`~cosim.radio.base.FrameBlock`), so a window costs its heard cells, not ``n^2``.
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 
 import h5py
 import numpy as np
@@ -127,6 +129,9 @@ class LinkLog:
             if self._max_rows < 0 or rows + idx.size > self._max_rows:
                 if self._max_rows >= 0:
                     self._g.attrs["link_table"] = f"truncated before window {w}"
+                    warnings.warn(f"link table: window {w} ({w * self._window_s:g} s) would pass "
+                                  f"record.link_table_max_rows = {self._max_rows}; it and every later window are "
+                                  "left out (raise the key to keep them)", stacklevel=2)
                 self._max_rows = -1  # nothing more, not even a smaller later window
                 continue
             sender, receiver = np.divmod(idx, self._n)
