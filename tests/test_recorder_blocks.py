@@ -252,6 +252,7 @@ class ReferenceLinkLog(LinkLog):
         self.close(before=int(window.min()) - 1)
 
 
+@pytest.mark.filterwarnings("ignore:link table")  # the truncated case warns, in both
 @pytest.mark.parametrize("max_rows", [5_000_000, 700])
 @pytest.mark.parametrize("dense_max", [4096, 10])
 def test_link_table_equals_the_np_unique_implementation(

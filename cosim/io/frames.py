@@ -14,6 +14,7 @@ import h5py
 import numpy as np
 from numpy.typing import NDArray
 
+from cosim.io import tally
 from cosim.io.layout import (
     CHECKSUM,
     COUNTED,
@@ -218,8 +219,7 @@ class FrameLog:
         if k == 0:
             return
         cells = self.buffered()
-        self._check_codes(cells, n0)
-        per_frame, per_agent = count_outcomes(cells, self.row_shape[0])
+        per_frame, per_agent = count_outcomes(cells, self.row_shape[0], n0)
         self.totals += per_agent
         blocks: list[tuple[h5py.Dataset, NDArray[Any]]] = [
             (self.frame, np.arange(n0, n0 + k)),
@@ -235,36 +235,26 @@ class FrameLog:
         self.links.add(self.start[:k], self.sender[:k], cells)
         self.written, self.k = n0 + k, 0
 
-    def _check_codes(self, cells: Cells, n0: int) -> None:
-        row_ptr, _, codes = cells
-        if not len(codes) or (codes.min() >= 0 and codes.max() < N_OUTCOMES):
-            return
-        bad = int(np.searchsorted(row_ptr, np.argmax((codes < 0) | (codes >= N_OUTCOMES)), side="right")) - 1
-        row = dense_outcomes(*_frame_cells(cells, bad), self.row_shape[0])[0]
-        raise ValueError(f"frame {n0 + bad}: outcome codes must be 0..{N_OUTCOMES - 1}, got {row.tolist()}")
-
     def write_totals(self) -> None:
         """At the end of the run: store the per-agent totals and every link window still open."""
         self.totals_dset[...] = self.totals
         self.links.close()
 
 
-def count_outcomes(cells: Cells, n_agents: int) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+def count_outcomes(cells: Cells, n_agents: int, first: int = 0) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """Frames per outcome and agents per outcome of a block of CSR cells (each receiver at most once per frame).
 
     Returns ``(per_frame, per_agent)``, shapes (k, N_OUTCOMES) and (n_agents, N_OUTCOMES);
-    a cell not listed counts as BELOW_SENSITIVITY.
+    a cell not listed counts as BELOW_SENSITIVITY. Raises ValueError naming the first frame
+    (numbered from ``first``) with a code that is not an outcome.
     """
     row_ptr, receivers, codes = cells
-    k = len(row_ptr) - 1
-    listed = np.diff(row_ptr)
-    code = codes.astype(np.int64)
-    frame_i = np.repeat(np.arange(k), listed)
-    per_frame = np.bincount(frame_i * N_OUTCOMES + code, minlength=k * N_OUTCOMES).reshape(k, N_OUTCOMES)
-    per_frame[:, BELOW] += n_agents - listed
-    per_agent = np.bincount(receivers.astype(np.int64) * N_OUTCOMES + code, minlength=n_agents * N_OUTCOMES).reshape(
-        n_agents, N_OUTCOMES)
-    per_agent[:, BELOW] += k - np.bincount(receivers, minlength=n_agents)
+    per_frame = np.zeros((len(row_ptr) - 1, N_OUTCOMES), dtype=np.int64)
+    per_agent = np.zeros((n_agents, N_OUTCOMES), dtype=np.int64)
+    bad = tally.count_cells(row_ptr, receivers, codes, per_frame, per_agent)
+    if bad >= 0:
+        row = dense_outcomes(*_frame_cells(cells, bad), n_agents)[0]
+        raise ValueError(f"frame {first + bad}: outcome codes must be 0..{N_OUTCOMES - 1}, got {row.tolist()}")
     return per_frame, per_agent
 
 

@@ -37,6 +37,7 @@ import h5py
 import numpy as np
 from numpy.typing import NDArray
 
+from cosim.io import tally
 from cosim.io.layout import CHECKSUM, append, var_maker
 from cosim.radio.outcomes import HEARD, Cells, Outcome
 
@@ -47,11 +48,6 @@ _DELIVERED = int(Outcome.DELIVERED)
 _COUNTED = np.zeros(len(Outcome), dtype=bool)
 _COUNTED[[*HEARD, Outcome.SENDER]] = True
 """Codes of a cell that make a row: heard (the link exists) or sent (the sender's own cell counts one frame sent)."""
-
-
-def _heard(codes: NDArray[np.int8]) -> NDArray[np.bool_]:
-    """Where ``codes`` is a code the table counts (:data:`_COUNTED`)."""
-    return _COUNTED[codes]
 
 
 class LinkLog:
@@ -99,21 +95,18 @@ class LinkLog:
             return
         row_ptr, receivers, codes = cells
         window = np.floor(tx_start / self._window_s).astype(np.int64)
-        first, last = int(window.min()), int(window.max())
-        heard = _heard(codes)
-        frame_i = np.repeat(np.arange(len(sender)), np.diff(row_ptr))[heard]
-        key = sender.astype(np.int64)[frame_i] * self._n + receivers[heard]
-        delivered = codes[heard] == _DELIVERED
         # windows from the block's frames, not its cells: at scale a block lies in one or two windows
-        if first == last:
-            self._window(first).add(key, key[delivered])
-        else:
-            cell_window = window[frame_i]
-            for w in np.unique(window).tolist():
-                at = cell_window == w
-                self._window(w).add(key[at], key[at & delivered])
+        for w in np.unique(window).tolist():
+            win = self._window(w)
+            if win.dense is not None:  # a collision domain: counted in place
+                tally.link_keys(row_ptr, receivers, codes, sender, window, w, self._n, _COUNTED, True, *win.dense)
+                continue
+            keys, delivered = np.empty(int(row_ptr[-1]), dtype=np.int64), np.empty(int(row_ptr[-1]), dtype=np.int64)
+            m, md = tally.link_keys(row_ptr, receivers, codes, sender, window, w, self._n, _COUNTED, False, keys,
+                                    delivered)
+            win.add(keys[:m], delivered[:md])
         # frames end in order and last at most milliseconds: a window two behind the oldest is complete
-        self.close(before=first - 1)
+        self.close(before=int(window.min()) - 1)
 
     def _window(self, w: int) -> _Window:
         if w not in self._open:
@@ -153,30 +146,32 @@ class _Window:
     """Counts of one open window: key lists (sender * n + receiver), folded into dense (n * n) counts once many.
 
     Only swarms of at most :data:`DENSE_MAX_AGENTS` fold (a collision domain hears on every pair);
-    larger ones keep the keys until the window closes.
+    larger ones keep the keys until the window closes. Once folded (:attr:`dense`), the caller counts
+    into the dense counts itself.
     """
 
     def __init__(self, n: int) -> None:
         self._n, self._size = n, n * n
         self._keys: list[tuple[NDArray[np.int64], NDArray[np.int64]]] = []
         self._pending = 0
-        self._dense: tuple[NDArray[np.int64], NDArray[np.int64]] | None = None
+        self.dense: tuple[NDArray[np.int64], NDArray[np.int64]] | None = None
+        """Heard and delivered counts, shape (n * n,), once folded."""
 
     def add(self, heard: NDArray[np.int64], delivered: NDArray[np.int64]) -> None:
         """Count the heard and the delivered cells given by their keys."""
         self._keys.append((heard, delivered))
         self._pending += heard.size
-        if self._pending > self._size // 4 and self._n <= DENSE_MAX_AGENTS:
-            self._dense = self._dense_counts()
+        if (self._pending > self._size // 4 or self.dense is not None) and self._n <= DENSE_MAX_AGENTS:
+            self.dense = self._dense_counts()
             self._keys, self._pending = [], 0
 
     def _dense_counts(self) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-        """Dense heard and delivered counts, shape (n * n,)."""
+        """Dense heard and delivered counts of the keys so far, shape (n * n,)."""
         heard, delivered = self._concatenated()
         heard, delivered = np.bincount(heard, minlength=self._size), np.bincount(delivered, minlength=self._size)
-        if self._dense is not None:
-            heard += self._dense[0]
-            delivered += self._dense[1]
+        if self.dense is not None:
+            heard += self.dense[0]
+            delivered += self.dense[1]
         return heard, delivered
 
     def _concatenated(self) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -185,8 +180,8 @@ class _Window:
 
     def rows(self) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
         """The keys heard at least once, ascending, with their heard and delivered counts."""
-        if self._dense is not None:
-            heard, delivered = self._dense_counts()
+        if self.dense is not None:
+            heard, delivered = self.dense
             keys = np.flatnonzero(heard)
             return keys, heard[keys], delivered[keys]
         heard_keys, delivered_keys = self._concatenated()
