@@ -305,7 +305,7 @@ class RecordConfig(Cfg):
 
     sample_rate_hz: Annotated[float, Field(gt=0, le=1000)] = 20.0
     outcome_matrix_max_cells: Annotated[int, Field(ge=0)] = 200_000_000
-    link_table_max_rows: Annotated[int, Field(ge=0)] = 50_000_000  # radio/link_* rows, 20 B each (docs/output.md)
+    link_table_max_rows: Annotated[int, Field(ge=0)] = 5_000_000  # radio/link_* rows, 20 B each (docs/output.md)
 
 
 class SimConfig(Cfg):
