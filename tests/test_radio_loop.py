@@ -55,7 +55,7 @@ def _frames(world: World) -> list[tuple[object, ...]]:
 
     def on_block(b: FrameBlock) -> None:
         rows.extend(zip(b.index.tolist(), b.sender.tolist(), b.t_request.tolist(), b.t_start.tolist(),
-                        b.t_end.tolist(), b.payload_bytes.tolist(), [o.tobytes() for o in b.outcomes], strict=True))
+                        b.t_end.tolist(), b.payload_bytes.tolist(), [o.tobytes() for o in b.dense()], strict=True))
 
     world.medium.subscribe_block(on_block)
     return rows
@@ -101,8 +101,8 @@ def test_swarm_loop_equals_the_per_event_path(name: str) -> None:
     if name == "slotted_saturated":
         assert loop.firmware.slotted is not None and loop.firmware.slotted.n_reslots > 20
     if name == "refills_and_growth":
-        assert medium.slot_arrays[2].shape[1] > 16 and reference.firmware.n_sent > 120 * 64
-        assert medium.slot_arrays[2].shape[1] == reference.medium.slot_arrays[2].shape[1]
+        assert medium.slot_arrays[2].shape[0] > 16 and reference.firmware.n_sent > 120 * 64
+        assert medium.slot_arrays[2].shape[0] == reference.medium.slot_arrays[2].shape[0]
         assert loop.radio_loop.n_calls * 4 < loop.n_frames  # calls follow the world's events, not the frames
 
 

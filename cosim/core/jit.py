@@ -31,7 +31,7 @@ except ImportError:  # pragma: no cover - depends on the environment
 AVAILABLE = numba is not None
 F = TypeVar("F", bound=Callable[..., Any])
 _PLAIN: dict[Any, Any] = {}
-KERNEL_SOURCES = ("core/jit.py", "core/state.py", "dynamics", "estimation", "firmware", "radio")
+KERNEL_SOURCES = ("core/jit.py", "core/state.py", "dynamics", "estimation", "firmware", "io/tally.py", "radio")
 """Where, in the package, the kernels and everything compiled into them are written.
 
 numba checks a cached kernel only against its own file, but a kernel holds the

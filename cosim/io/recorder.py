@@ -31,11 +31,11 @@ from numpy.typing import NDArray
 
 import cosim
 from cosim.io import layout as h5
-from cosim.io.frames import FrameLog
+from cosim.io.frames import BELOW, FrameLog, count_outcomes
 from cosim.io.layout import Variable
 from cosim.io.samples import SampleLog
 from cosim.io.schema import mark_written
-from cosim.radio.outcomes import N_OUTCOMES
+from cosim.radio.outcomes import Cells
 
 __all__ = ["SCHEMA_VERSION", "Recorder", "Variable"]
 
@@ -167,37 +167,33 @@ class Recorder:
         tx_start, tx_end : start and end of the transmission, seconds.
         sender : index of the sending agent.
         payload_bytes : payload length, 0..32767.
-        outcomes : shape (n_agents,), integer :class:`Outcome` codes. Code
-            values are checked when the block is written (that keeps this
-            call cheap), so a bad code raises from a later call.
+        outcomes : shape (n_agents,), integer :class:`Outcome` codes. Code values are checked when
+            the block is written (that keeps this call cheap), so a bad code raises from a later call.
 
         Raises
         ------
         ValueError
-            On an inverted interval, an unknown sender, a bad payload length
-            or an ``outcomes`` array of the wrong shape or dtype.
+            On an inverted interval, an unknown sender, a bad payload length or a bad ``outcomes`` shape or dtype.
         """
-        if self._closed:
-            self._check_open()
         fl = self._frames
-        i = fl.k
-        if not (tx_end >= tx_start and 0 <= sender < self._n and 0 <= payload_bytes <= h5.MAX_PAYLOAD):
-            fl.bad_frame(tx_start, tx_end, sender, payload_bytes)
         if outcomes.shape != fl.row_shape or outcomes.dtype.kind not in "iu":
+            self._check_open()
+            fl.check_frame(tx_start, tx_end, sender, payload_bytes)
             fl.bad_outcomes(outcomes)
-        fl.start[i] = tx_start
-        fl.end[i] = tx_end
-        fl.sender[i] = sender
-        fl.payload[i] = payload_bytes
-        fl.codes[i] = outcomes
-        fl.k = i + 1
-        if fl.k == self._rows:
-            fl.flush()
+        receivers = np.flatnonzero(outcomes != BELOW)
+        self._frame_cells(tx_start, tx_end, sender, payload_bytes, receivers, outcomes[receivers])
+
+    def _frame_cells(self, tx_start: float, tx_end: float, sender: int, payload_bytes: int,
+                     receivers: NDArray[np.integer], codes: NDArray[np.integer]) -> None:
+        """:meth:`frame` of a frame given by its cells (see :meth:`frames`)."""
+        self._check_open()
+        if self._frames.put_frame(tx_start, tx_end, sender, payload_bytes, receivers, codes):
+            self._frames.flush()
             self._file.flush()
 
     def frames(
         self, tx_start: NDArray[np.float64], tx_end: NDArray[np.float64], sender: NDArray[np.integer],
-        payload_bytes: NDArray[np.integer], outcomes: NDArray[np.integer],
+        payload_bytes: NDArray[np.integer], outcomes: NDArray[np.integer] | Cells,
     ) -> None:
         """Log ``k`` frames at once, in the order given: :meth:`frame` for each row, validated as a block.
 
@@ -205,24 +201,29 @@ class Recorder:
         ----------
         tx_start, tx_end : shape (k,), seconds.
         sender, payload_bytes : shape (k,), integer arrays.
-        outcomes : shape (k, n_agents), integer :class:`Outcome` codes (checked when written, as in :meth:`frame`).
+        outcomes : shape (k, n_agents), integer :class:`Outcome` codes, or CSR cells ``(row_ptr, receivers, codes)``
+            (:class:`~cosim.radio.base.FrameBlock`); codes are checked when written, as in :meth:`frame`.
 
         Raises
         ------
         ValueError
-            As :meth:`frame`, for the first bad frame (none of the block is logged), or if the
-            arrays' shapes disagree.
+            As :meth:`frame`, for the first bad frame (none of the block is logged), or if the shapes disagree.
         """
         if len(sender) == 1:  # the per-event path: scalar checks are cheaper than array ones
-            self.frame(tx_start[0], tx_end[0], sender[0], payload_bytes[0], outcomes[0])
-            return
+            if not isinstance(outcomes, tuple):
+                self.frame(tx_start[0], tx_end[0], sender[0], payload_bytes[0], outcomes[0])
+                return
+            row_ptr, receivers, codes = outcomes
+            if len(row_ptr) == 2 and row_ptr[0] == 0 and row_ptr[1] == len(receivers) == len(codes):
+                self._frame_cells(tx_start[0], tx_end[0], sender[0], payload_bytes[0], receivers, codes)
+                return
         self._check_open()
         fl = self._frames
-        fl.check_block(tx_start, tx_end, sender, payload_bytes, outcomes)
+        cells = fl.check_block(tx_start, tx_end, sender, payload_bytes, outcomes)
         j, k = 0, len(sender)
         while j < k:  # a block may straddle the buffer's end: fill, write, go on
-            j = fl.put(tx_start, tx_end, sender, payload_bytes, outcomes, j)
-            if fl.k == self._rows:
+            j = fl.put(tx_start, tx_end, sender, payload_bytes, cells, j)
+            if fl.k == fl.rows:
                 fl.flush()
                 self._file.flush()
 
@@ -250,9 +251,9 @@ class Recorder:
         from cosim.io.links import CHUNK_ROWS
 
         s, fl = self._samples, self._frames
-        arrays = [s.t_buf, *s.bufs.values(), fl.start, fl.end, fl.sender, fl.payload, fl.codes, fl.totals]
-        link_tail = CHUNK_ROWS * 5 * 8 if fl.links.enabled else 0
-        return int(sum(a.nbytes for a in arrays)) + link_tail
+        arrays = [s.t_buf, *s.bufs.values(), fl.start, fl.end, fl.sender, fl.payload, fl.ptr, fl.cell_r, fl.cell_c,
+                  fl.totals]
+        return int(sum(a.nbytes for a in arrays)) + CHUNK_ROWS * 5 * 8
 
     @property
     def n_samples(self) -> int:
@@ -267,8 +268,8 @@ class Recorder:
     def outcome_totals(self) -> NDArray[np.int64]:
         """Receptions per :class:`~cosim.radio.outcomes.Outcome` code so far, shape (7,), all agents."""
         fl = self._frames
-        buffered = np.bincount(fl.codes[: fl.k].ravel().astype(np.int64), minlength=N_OUTCOMES)
-        return fl.totals.sum(axis=0) + buffered[: N_OUTCOMES]
+        buffered = count_outcomes(fl.buffered(), self._n)[0].sum(axis=0)
+        return fl.totals.sum(axis=0) + buffered
 
     @property
     def n_events(self) -> int:

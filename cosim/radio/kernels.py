@@ -8,19 +8,25 @@ two calls per frame, one at transmit and one at the end (the rule is stated in
 source runs as plain Python (:func:`cosim.core.jit.kernel`); the per-receiver medium
 (:mod:`cosim.radio.reference`) is the independent reference they are tested against.
 
-A call costs ~0.15 us per argument, so the state travels in three arrays
+A call costs ~0.15 us per argument, so the state travels in four arrays
 (``cap`` slots for frames on air, ``n`` agents):
 
 * ``F`` float64 (cap + 1, 3): row ``s`` holds slot ``s``'s t_request,
   t_start, t_end (s); row ``cap`` the parameters (squared range m^2, ramp-up
   s, loss probability);
 * ``I`` int64 (4, cap + 1): ``I[0, s]`` slot ``s``'s sender, ``I[1, s]``
-  whether it has overlap marks (0/1), ``I[2, :on]`` the slots on air in
-  transmit order, ``I[3, :free]`` the free slots (a stack); column ``cap``
-  holds the counts: ``on``, ``free``, overlapping pairs so far;
-* ``R`` int8 (2, cap, n): ``R[0, s]`` 1 where slot ``s``'s frame is audible
-  (what it does to others), ``R[1, s]`` its RECEIVER_BUSY / COLLIDED marks.
+  how many cells it lists, ``I[2, :on]`` the slots on air in transmit order,
+  ``I[3, :free]`` the free slots (a stack); column ``cap`` holds the counts: ``on``,
+  ``free``, overlapping pairs so far;
+* ``R`` int8 (cap, n): ``R[s, r]`` slot ``s``'s state at receiver ``r``: :data:`HEARS`
+  (8) where its frame is audible, plus its RECEIVER_BUSY or COLLIDED mark (the code,
+  < 8), one byte so that a receiver costs one probe;
+* ``C`` int32 (cap, n): ``C[s, :I[1, s]]`` the receivers that hear slot ``s``, ascending.
 
+A receiver the frame does not reach is BELOW_SENSITIVITY whatever it does (only RECEIVER_DOWN
+ranks above it), so only the receivers that hear a frame carry marks and are listed: a frame
+costs its neighbours, not ``n``. The rows of a free slot are all zero, a transmit writes its
+audible cells and marks, the end reads and clears them.
 A slot is taken at transmit and given back by its end event; the caller grows
 the arrays (:func:`grown`) when no slot is free.
 """
@@ -37,39 +43,46 @@ from cosim.radio.outcomes import Outcome
 Int8Array = NDArray[np.int8]
 Int64Array = NDArray[np.int64]
 FloatArray = NDArray[np.float64]
-Slots = tuple[FloatArray, Int64Array, Int8Array]
+Int32Array = NDArray[np.int32]
+Slots = tuple[FloatArray, Int64Array, Int8Array, Int32Array]
 
 T_REQUEST, T_START, T_END = 0, 1, 2  # columns of F
 P_RANGE2, P_RAMP, P_LOSS = 0, 1, 2  # columns of F[cap]
-SENDER_ROW, MARKED_ROW, ON_AIR_ROW, FREE_ROW = 0, 1, 2, 3  # rows of I
+SENDER_ROW, CELLS_ROW, ON_AIR_ROW, FREE_ROW = 0, 1, 2, 3  # rows of I
 N_ON_AIR, N_FREE, N_OVERLAPS = 0, 1, 2  # rows of I[:, cap]
 _FLYING = int(Status.FLYING)
-_DELIVERED, _BELOW, _LOST = int(Outcome.DELIVERED), int(Outcome.BELOW_SENSITIVITY), int(Outcome.LOST)
-_BUSY, _DOWN, _SENDER = int(Outcome.RECEIVER_BUSY), int(Outcome.RECEIVER_DOWN), int(Outcome.SENDER)
+_DELIVERED, _COLLIDED, _BELOW = int(Outcome.DELIVERED), int(Outcome.COLLIDED), int(Outcome.BELOW_SENSITIVITY)
+_LOST, _BUSY = int(Outcome.LOST), int(Outcome.RECEIVER_BUSY)
+_DOWN, _SENDER = int(Outcome.RECEIVER_DOWN), int(Outcome.SENDER)
+HEARS = 8
+"""Bit of ``R`` that says a frame is audible at a receiver (above every mark's code)."""
+_HEARS, _MARK = HEARS, HEARS - 1
 
 
 def empty_slots(cap: int, n: int, range2_m2: float, ramp_s: float, loss: float) -> Slots:
-    """``(F, I, R)`` with ``cap`` free slots for ``n`` agents and the given parameters."""
+    """``(F, I, R, C)`` with ``cap`` free slots for ``n`` agents and the given parameters."""
     F = np.zeros((cap + 1, 3))
     F[cap] = range2_m2, ramp_s, loss
     I = np.zeros((4, cap + 1), dtype=np.int64)
     I[FREE_ROW, :cap] = np.arange(cap - 1, -1, -1)  # popped from the end: slot 0 first
     I[N_FREE, cap] = cap
-    return F, I, np.zeros((2, cap, n), dtype=np.int8)
+    return F, I, np.zeros((cap, n), dtype=np.int8), np.zeros((cap, n), dtype=np.int32)
 
 
-def grown(F: FloatArray, I: Int64Array, R: Int8Array) -> Slots:
+def grown(F: FloatArray, I: Int64Array, R: Int8Array, C: Int32Array) -> Slots:
     """The slot arrays with twice the capacity, every slot kept where it is."""
-    cap, n = R.shape[1], R.shape[2]
-    F2, I2, R2 = empty_slots(2 * cap, n, *F[cap])
+    cap, n = R.shape
+    F2, I2, R2, C2 = empty_slots(2 * cap, n, *F[cap])
     F2[:cap] = F[:cap]
-    R2[:, :cap] = R
-    I2[[SENDER_ROW, MARKED_ROW, ON_AIR_ROW], :cap] = I[[SENDER_ROW, MARKED_ROW, ON_AIR_ROW], :cap]
+    R2[:cap] = R
+    C2[:cap] = C
+    kept = [SENDER_ROW, CELLS_ROW, ON_AIR_ROW]
+    I2[kept, :cap] = I[kept, :cap]
     free = int(I[N_FREE, cap])
     I2[FREE_ROW, :cap] = np.arange(2 * cap - 1, cap - 1, -1)  # the new slots, then the old free ones
     I2[FREE_ROW, cap:cap + free] = I[FREE_ROW, :free]
     I2[[N_ON_AIR, N_FREE, N_OVERLAPS], 2 * cap] = I[N_ON_AIR, cap], cap + free, I[N_OVERLAPS, cap]
-    return F2, I2, R2
+    return F2, I2, R2, C2
 
 
 def n_overlaps(I: Int64Array) -> int:
@@ -83,41 +96,75 @@ def n_free(I: Int64Array) -> int:
 
 
 @internal
-def _audible_row(pos: FloatArray, sender: int, range2: float, cand: Int64Array, row: Int8Array) -> None:
-    """``row[r] = 1`` where ``(dx dx + dy dy) + dz dz <= range2`` (over ``cand`` only, if it is not empty)."""
+def _audible_row(pos: FloatArray, sender: int, range2: float, cand: Int64Array, row: Int8Array,
+                 cells: Int32Array) -> int:
+    """``row[r] = HEARS`` and ``r`` listed in ``cells`` where ``(dx dx + dy dy) + dz dz <= range2``; how many.
+
+    Over ``cand`` only, if it is not empty (``row`` is all zero on entry). Without ``cand``,
+    a :func:`dense` frame is not listed.
+    """
     xs, ys, zs = pos[sender, 0], pos[sender, 1], pos[sender, 2]
+    m = 0
     if cand.shape[0] == 0:
-        for r in range(row.shape[0]):
+        for r in range(row.shape[0]):  # branch-free, so that it vectorises
             dx, dy, dz = pos[r, 0] - xs, pos[r, 1] - ys, pos[r, 2] - zs
-            row[r] = 1 if dx * dx + dy * dy + dz * dz <= range2 else 0
-        return
-    row[:] = 0
+            heard = 1 if dx * dx + dy * dy + dz * dz <= range2 else 0
+            row[r] = heard * _HEARS
+            m += heard
+        if not dense(m, row.shape[0]):  # a dense frame is read by whole rows: no listing
+            k = 0
+            for r in range(row.shape[0]):
+                cells[k] = r
+                k += 1 if row[r] != 0 else 0
+        return m
     for k in range(cand.shape[0]):
         r = cand[k]
         dx, dy, dz = pos[r, 0] - xs, pos[r, 1] - ys, pos[r, 2] - zs
-        row[r] = 1 if dx * dx + dy * dy + dz * dz <= range2 else 0
+        heard = 1 if dx * dx + dy * dy + dz * dz <= range2 else 0
+        row[r] = heard * _HEARS
+        cells[m] = r
+        m += heard
+    return m
 
 
 @internal
-def _merge(I: Int64Array, R: Int8Array, f: int, marks: Int8Array) -> None:
-    """Marks of ``f`` = max(its marks, ``marks``), starting from ``marks`` if it has none yet."""
-    row = R[1, f]
-    if I[MARKED_ROW, f] == 0:
-        for r in range(row.shape[0]):  # an element loop: an array copy compiles numba's shape-error path (~6 s)
-            row[r] = marks[r]
-        I[MARKED_ROW, f] = 1
-        return
-    for r in range(row.shape[0]):
-        row[r] = max(row[r], marks[r])  # unconditional stores vectorise; a conditional one does not
+def dense(cells: int, n: int) -> bool:
+    """Whether ``cells`` of ``n`` receivers are many enough to read whole rows (an eighth): a collision domain.
+
+    The listings of a dense frame are not read (and, unculled, not written).
+    """
+    return 8 * cells > n
 
 
 @internal
-def _mark_busy(I: Int64Array, R: Int8Array, f: int, agent: int) -> None:
-    """RECEIVER_BUSY at ``agent`` in the marks of ``f`` (BUSY outranks the only other mark, COLLIDED)."""
-    if I[MARKED_ROW, f] == 0:
-        R[1, f, :] = 0
-        I[MARKED_ROW, f] = 1
-    R[1, f, agent] = _BUSY
+def _collide(I: Int64Array, R: Int8Array, C: Int32Array, f: int, g: int) -> None:
+    """COLLIDED in the marks of ``f`` and ``g`` where both are audible: their ascending audible listings merged."""
+    cells_f, cells_g = C[f], C[g]
+    state_f, state_g = R[f], R[g]
+    n_f, n_g = I[CELLS_ROW, f], I[CELLS_ROW, g]
+    i = j = 0
+    while i < n_f and j < n_g:  # sequential reads of two short lists, not probes into (n,) rows
+        a, b = cells_f[i], cells_g[j]
+        if a == b:  # rare: the only branch left (a branch on a < b mispredicts half the time)
+            state_f[a] = max(state_f[a], _HEARS | _COLLIDED)  # BUSY (HEARS | 4) outranks it
+            state_g[a] = max(state_g[a], _HEARS | _COLLIDED)
+        i += 1 if a <= b else 0
+        j += 1 if b <= a else 0
+
+
+@internal
+def _collide_rows(state_f: Int8Array, state_g: Int8Array) -> None:
+    """:func:`_collide` over whole rows: COLLIDED wherever both have the HEARS bit."""
+    for r in range(state_f.shape[0]):
+        both = ((state_f[r] & state_g[r]) >> 3) * (_HEARS | _COLLIDED)  # states < 16: bit 3 is HEARS
+        state_f[r] = max(state_f[r], both)
+        state_g[r] = max(state_g[r], both)
+
+
+@internal
+def _mark_busy(R: Int8Array, f: int, agent: int) -> None:
+    """RECEIVER_BUSY at ``agent`` in the marks of ``f`` if it hears ``f`` (BUSY outranks COLLIDED, the other mark)."""
+    R[f, agent] = _HEARS | _BUSY if R[f, agent] != 0 else 0
 
 
 @internal
@@ -136,14 +183,15 @@ def _take_slot(F: FloatArray, I: Int64Array, sender: int, now: float, deaf: floa
     g = I[FREE_ROW, free]
     I[N_FREE, cap] = free
     F[g, T_REQUEST], F[g, T_START], F[g, T_END] = now, now + F[cap, P_RAMP], now + deaf  # the Frame's own float sums
-    I[SENDER_ROW, g], I[MARKED_ROW, g] = sender, 0
+    I[SENDER_ROW, g] = sender
     return g
 
 
 @internal
-def _go_on_air(F: FloatArray, I: Int64Array, R: Int8Array, g: int) -> None:
-    """Mark the overlaps of slot ``g`` (its audible row set) with every frame still on air; put it on air."""
-    cap = I.shape[1] - 1
+def _go_on_air(F: FloatArray, I: Int64Array, R: Int8Array, C: Int32Array, g: int, n_heard: int) -> None:
+    """Mark the overlaps of slot ``g`` (its ``n_heard`` audible cells listed) with every frame on air; put it on air."""
+    cap, n = I.shape[1] - 1, R.shape[1]
+    I[CELLS_ROW, g] = n_heard
     t_request, t_start, t_end, sender = F[g, T_REQUEST], F[g, T_START], F[g, T_END], I[SENDER_ROW, g]
     n_on = I[N_ON_AIR, cap]
     for k in range(n_on):
@@ -153,20 +201,22 @@ def _go_on_air(F: FloatArray, I: Int64Array, R: Int8Array, g: int) -> None:
             continue
         if together(F, f, g):  # both collide
             I[N_OVERLAPS, cap] += 1
-            _merge(I, R, f, R[0, g])
-            _merge(I, R, g, R[0, f])
+            if dense(I[CELLS_ROW, f] + n_heard, n):  # a collision domain: whole rows, which vectorises
+                _collide_rows(R[f], R[g])
+            else:
+                _collide(I, R, C, f, g)
         if t_request < f_end and f_start < t_end:  # g's sender deaf during f
-            _mark_busy(I, R, f, sender)
+            _mark_busy(R, f, sender)
         if f_req < t_end and t_start < f_end:  # f's sender deaf during g
-            _mark_busy(I, R, g, I[SENDER_ROW, f])
+            _mark_busy(R, g, I[SENDER_ROW, f])
     I[ON_AIR_ROW, n_on] = g
     I[N_ON_AIR, cap] = n_on + 1
 
 
 @jit
 def transmit(
-    pos: FloatArray, cand: Int64Array, F: FloatArray, I: Int64Array, R: Int8Array, sender: int, now: float,
-    deaf: float,
+    pos: FloatArray, cand: Int64Array, F: FloatArray, I: Int64Array, R: Int8Array, C: Int32Array, sender: int,
+    now: float, deaf: float,
 ) -> int:
     """Put a new frame on air: its audible row, and the overlap marks against every frame still on air.
 
@@ -175,22 +225,25 @@ def transmit(
     """
     g = _take_slot(F, I, sender, now, deaf)
     if g >= 0:
-        _audible_row(pos, sender, F[R.shape[1], P_RANGE2], cand, R[0, g])
-        _go_on_air(F, I, R, g)
+        n_heard = _audible_row(pos, sender, F[R.shape[0], P_RANGE2], cand, R[g], C[g])
+        _go_on_air(F, I, R, C, g, n_heard)
     return g
 
 
 @jit
-def transmit_heard(heard: Int8Array, F: FloatArray, I: Int64Array, R: Int8Array, sender: int, now: float,
-                   deaf: float) -> int:
-    """:func:`transmit` with the audible row given: ``heard`` (n,) is 1 where the frame is heard.
+def transmit_heard(heard: Int64Array, F: FloatArray, I: Int64Array, R: Int8Array, C: Int32Array, sender: int,
+                   now: float, deaf: float) -> int:
+    """:func:`transmit` with the audible receivers given: ``heard`` (m,), ascending.
 
     For the fidelity medium, whose links (channels, shadowing) decide who hears.
     """
     g = _take_slot(F, I, sender, now, deaf)
     if g >= 0:
-        R[0, g] = heard
-        _go_on_air(F, I, R, g)
+        row, cells = R[g], C[g]
+        for k in range(heard.shape[0]):
+            row[heard[k]] = _HEARS
+            cells[k] = heard[k]
+        _go_on_air(F, I, R, C, g, heard.shape[0])
     return g
 
 
@@ -208,36 +261,102 @@ def on_air_with(F: FloatArray, I: Int64Array, g: int, out: Int64Array) -> int:
 
 
 @jit
-def apply_loss(out: Int8Array, u: FloatArray, p_loss: float) -> None:
-    """The random loss: LOST where ``out`` is DELIVERED and ``u < p_loss`` (``u``: the frame's uniforms, (n,))."""
-    for r in range(out.shape[0]):
-        out[r] = _LOST if out[r] == _DELIVERED and u[r] < p_loss else out[r]
+def apply_loss(receivers: Int32Array, codes: Int8Array, u: FloatArray, p_loss: float) -> None:
+    """The random loss: LOST where ``codes`` is DELIVERED and ``u[receivers] < p_loss`` (``u``: the frame's (n,))."""
+    for k in range(codes.shape[0]):
+        codes[k] = _LOST if codes[k] == _DELIVERED and u[receivers[k]] < p_loss else codes[k]
 
 
 @jit
 def end(
-    status: Int8Array, u: FloatArray, F: FloatArray, I: Int64Array, R: Int8Array, g: int, out: Int8Array
-) -> None:
-    """Outcomes of the frame in slot ``g`` at its end into ``out`` (shape (n,)), and its slot freed.
+    status: Int8Array, down: Int64Array, u: FloatArray, F: FloatArray, I: Int64Array, R: Int8Array, C: Int32Array,
+    g: int, receivers: Int32Array, codes: Int8Array,
+) -> int:
+    """Outcomes of the frame in slot ``g`` at its end, its slot freed; returns how many cells ``m`` it wrote.
 
+    ``receivers[:m]``, ``codes[:m]``: every receiver whose outcome is not BELOW_SENSITIVITY, with
+    its code (the sender last; each at most once; room for ``n`` needed); every other receiver is
+    BELOW_SENSITIVITY. ``down``: the agents whose radio is not up, ascending (``status`` != FLYING).
     ``u``: the frame's loss uniforms, shape (n,), read only if the loss probability is > 0.
-    (``out`` comes from the caller: returning a new array would cost more than the call.)
     """
-    cap, n = R.shape[1], R.shape[2]
+    cap = R.shape[0]
     p_loss = F[cap, P_LOSS]
-    row, marks = R[0, g], R[1, g]
-    # precedence is the order of the codes (DOWN > BUSY > BELOW > COLLIDED > DELIVERED): branch-free
-    # maxima, one loop per case, so that they vectorise (a data-dependent branch per receiver is ~20x slower)
-    down, below, none = np.int8(_DOWN), np.int8(_BELOW), np.int8(_DELIVERED)
-    if I[MARKED_ROW, g] != 0:
-        for r in range(n):
-            out[r] = max(max(down if status[r] != _FLYING else none, below if row[r] == 0 else none), marks[r])
+    sender = I[SENDER_ROW, g]
+    if dense(I[CELLS_ROW, g], R.shape[1]):  # a collision domain: whole rows, which vectorise
+        m = _end_rows(status, R[g], sender, receivers, codes)
     else:
-        for r in range(n):
-            out[r] = max(down if status[r] != _FLYING else none, below if row[r] == 0 else none)
+        m = _end_cells(status, down, R[g], C[g], I[CELLS_ROW, g], sender, receivers, codes)
     if p_loss > 0.0:
-        apply_loss(out, u, p_loss)
-    out[I[SENDER_ROW, g]] = _SENDER
+        apply_loss(receivers[:m], codes[:m], u, p_loss)
+    receivers[m], codes[m] = sender, _SENDER
+    _free_slot(I, g)
+    return m + 1
+
+
+@jit
+def end_row(
+    status: Int8Array, u: FloatArray, F: FloatArray, I: Int64Array, R: Int8Array, C: Int32Array, g: int,
+    receivers: Int32Array, codes: Int8Array, down: Int64Array, row: Int8Array,
+) -> int:
+    """:func:`end` for a per-event medium, which keeps no list of the agents down: it finds them here.
+
+    ``down``: scratch room for ``n`` agents. ``row``: shape (n,), or empty: if not empty, the
+    frame's outcomes are also written there as a row (BELOW_SENSITIVITY where not listed).
+    """
+    n_down = 0
+    for r in range(status.shape[0]):
+        if status[r] != _FLYING:
+            down[n_down] = r
+            n_down += 1
+    m = end(status, down[:n_down], u, F, I, R, C, g, receivers, codes)
+    if row.shape[0] > 0:
+        row[:] = _BELOW
+        for k in range(m):
+            row[receivers[k]] = codes[k]
+    return m
+
+
+@internal
+def _end_cells(status: Int8Array, down: Int64Array, state: Int8Array, cells: Int32Array, n_cells: int,
+               sender: int, receivers: Int32Array, codes: Int8Array) -> int:
+    """:func:`end`'s outcomes (the sender's left out) from the slot's listed cells, its row cleared; how many."""
+    m = 0
+    for k in range(n_cells):  # they hear the frame: DOWN > BUSY > COLLIDED > DELIVERED, the order of the codes
+        r = cells[k]
+        code = max(_DOWN if status[r] != _FLYING else _DELIVERED, state[r] & _MARK)
+        if r != sender:
+            receivers[m], codes[m] = r, code
+            m += 1
+    for k in range(down.shape[0]):  # the receivers down that the frame does not list
+        r = down[k]
+        if state[r] == 0 and r != sender:
+            receivers[m], codes[m] = r, _DOWN
+            m += 1
+    for k in range(n_cells):  # the row of a free slot is zero
+        state[cells[k]] = 0
+    return m
+
+
+@internal
+def _end_rows(status: Int8Array, state: Int8Array, sender: int, receivers: Int32Array, codes: Int8Array) -> int:
+    """:func:`_end_cells` over the whole row (the same outcomes, ascending): for frames most agents hear."""
+    for r in range(state.shape[0]):  # branch-free, so that it vectorises; marks only where it is heard
+        st = state[r]
+        codes[r] = max(max(_DOWN if status[r] != _FLYING else _DELIVERED, _BELOW if st < _HEARS else _DELIVERED),
+                       st & _MARK)
+        state[r] = 0
+    m = 0
+    for r in range(state.shape[0]):  # compacted in place (m <= r)
+        code = codes[r]
+        receivers[m], codes[m] = r, code
+        m += 1 if code != _BELOW and r != sender else 0
+    return m
+
+
+@internal
+def _free_slot(I: Int64Array, g: int) -> None:
+    """Take slot ``g`` off air (keeping the transmit order of the rest) and onto the free stack."""
+    cap = I.shape[1] - 1
     n_on = I[N_ON_AIR, cap]
     k = 0
     while I[ON_AIR_ROW, k] != g:

@@ -15,9 +15,9 @@ Model (no carrier sense, no ACK, every frame broadcast to every agent):
   is unchanged: whoever moves the agents must bump it.
 * Outcome of frame ``f`` at agent ``r``, first match wins (see
   :class:`~cosim.radio.outcomes.Outcome`): SENDER; RECEIVER_DOWN if ``r``'s
-  radio is not up when ``f``'s end event runs; RECEIVER_BUSY if a deaf
-  interval of ``r`` overlaps ``f``'s on-air interval; BELOW_SENSITIVITY;
-  COLLIDED if another frame audible at ``r`` overlaps ``f`` on air; LOST with
+  radio is not up when ``f``'s end event runs; BELOW_SENSITIVITY if ``f`` is not
+  audible at ``r``; RECEIVER_BUSY if a deaf interval of ``r`` overlaps ``f``'s
+  on-air interval; COLLIDED if another frame audible at ``r`` overlaps ``f`` on air; LOST with
   probability ``radio.loss_probability``; else DELIVERED.
 * Intervals overlap strictly: ``[a0, a1]`` and ``[b0, b1]`` overlap iff
   ``a0 < b1 and b0 < a1``; back-to-back frames do not collide.
@@ -44,7 +44,9 @@ swarm's frame ends and transmit timers run before the other events of their
 instant, and frames reach the block listeners a block at a time.)
 
 The outcome array is new for every frame and passed to all of that frame's
-listeners: a listener may keep it, but must not modify it (copy it first).
+listeners: a listener may keep it, but must not modify it (copy it first). Block
+listeners get the same outcomes sparse: the cells that are not BELOW_SENSITIVITY
+(:class:`~cosim.radio.base.FrameBlock`), which is all the compiled kernels compute.
 
 **Culling.** With ``radio.culling`` on (or "auto" for wide swarms of 1000 and
 more) a sender's row is computed over the candidates of a k-d tree
