@@ -10,7 +10,9 @@ Three ways to make ``--runs`` results of ``configs/n5_quincunx.toml`` cut to
 * ``local cluster``: ``cosim sweep``'s own path (``run_sweep(workers=W)``), worker
   start-up and their kernel loads included, as a user pays them;
 * ``hand-started``: ``dask scheduler`` and ``W`` single-threaded ``dask worker``
-  processes started here as a user would on a cluster, then ``run_sweep(scheduler=FILE)``.
+  processes started here as a user would on a cluster (with the bookkeeping
+  intervals of ``cosim sweep``'s own cluster as environment variables, as
+  ``cosim/sweep/README.md`` tells a user to), then ``run_sweep(scheduler=FILE)``.
 
 Efficiency = runs per second / (W x the one-process rate); overhead per run =
 W x wall / runs - the one-process time per run. CPU per run counts every
@@ -25,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -35,7 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from cosim.sweep import load_sweep, run_sweep
-from cosim.sweep.execute import RunTask, execute_run
+from cosim.sweep.execute import LOCAL_CLUSTER_CONFIG, RunTask, execute_run
 from cosim.sweep.spec import Sweep
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -76,13 +79,20 @@ def local_cluster(sweep: Sweep, out: Path, workers: int) -> dict[str, Any]:
     return {"wall_s": time.perf_counter() - wall0, "cpu_s": cpu_s() - cpu0, "failed": result.n_failed}
 
 
+def bookkeeping_env() -> dict[str, str]:
+    """:data:`LOCAL_CLUSTER_CONFIG` as Dask's environment variables (``a.b-c`` -> ``DASK_A__B_C``)."""
+    return {"DASK_" + key.replace(".", "__").replace("-", "_").upper(): value
+            for key, value in LOCAL_CLUSTER_CONFIG.items()}
+
+
 def hand_started(sweep: Sweep, out: Path, workers: int) -> dict[str, Any]:
     """A ``dask scheduler`` and ``workers`` ``dask worker`` processes started by hand, then the sweep on them."""
     from distributed import Client
 
     dask = str(Path(sys.executable).with_name("dask"))
     file = out.parent / f"{out.name}.scheduler.json"
-    quiet: dict[str, Any] = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    quiet: dict[str, Any] = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL,
+                             "env": {**os.environ, **bookkeeping_env()}}
     cpu0 = cpu_s()
     procs = [subprocess.Popen([dask, "scheduler", "--scheduler-file", str(file), "--port", "0",
                                "--no-dashboard"], **quiet)]
