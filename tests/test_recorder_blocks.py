@@ -129,16 +129,18 @@ def test_block_shapes_are_checked(tmp_path: Path) -> None:
 
 
 def test_next_row_and_commit_write_what_sample_writes(tmp_path: Path) -> None:
-    """Rows filled in place through next_row() equal sample()'s, over several blocks; the views are the buffers."""
+    """Rows filled in place through next_row() equal sample()'s, over several blocks; the views stay the same."""
     rng = np.random.default_rng(2)
     rows = [{"position": rng.random((5, 3)), "phase": rng.random(5),
              "status": rng.integers(0, 3, 5).astype("i1"), "count": rng.integers(0, 9, 5).astype("i4")}
             for _ in range(30)]
     a, b = make(tmp_path / "a.h5"), make(tmp_path / "b.h5")
+    first = b.next_row(0.0)
     for k, values in enumerate(rows):
         a.sample(0.1 * k, values)
         view = b.next_row(0.1 * k)
         assert view.keys() == values.keys()
+        assert k == 0 or all(view[name] is first[name] for name in values)
         for name, arr in values.items():
             np.copyto(view[name], arr)
         assert b.row_is_finite()
@@ -150,9 +152,9 @@ def test_next_row_and_commit_write_what_sample_writes(tmp_path: Path) -> None:
 
 
 def test_row_views_share_one_block_per_dtype_and_catch_non_finite(tmp_path: Path) -> None:
-    """The float variables of a row are one block's row; a NaN or inf in any makes row_is_finite False."""
+    """The float variables of a row are one staging row; a NaN or inf in any makes row_is_finite False."""
     rec = make(tmp_path / "x.h5")
-    (floats,) = rec._samples.float_blocks  # the recorder's own buffers; read-only use
+    ((floats, _),) = rec._samples.float_stage  # the recorder's own staging row; read-only use
     for name in ("position", "phase"):
         for bad in (np.nan, np.inf, -np.inf):
             view = rec.next_row(1.0)

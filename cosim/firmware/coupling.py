@@ -25,15 +25,16 @@ def wrap_phase(theta: FloatArray, out: FloatArray | None = None) -> FloatArray:
     return np.mod(theta, TWO_PI, out=out)
 
 
+@jit
 def phase_at(phase0: FloatArray, rate: FloatArray, t_ref: FloatArray, t: float, out: FloatArray) -> FloatArray:
     """``phase0 + rate (t - t_ref)`` wrapped to [0, 2 pi), written into ``out`` (all shape (n,), rad, rad/s, s).
 
-    In place: a sample at N = 5 spent more time allocating the temporaries than computing them.
+    One compiled loop (a sample calls it twice; four NumPy calls each cost more than the arithmetic):
+    ``%`` by a positive float is ``np.mod``'s, bit for bit (fmod, plus 2 pi if negative, +0 for 0).
     """
-    np.subtract(t, t_ref, out=out)
-    np.multiply(rate, out, out=out)
-    np.add(phase0, out, out=out)
-    return wrap_phase(out, out=out)
+    for i in range(out.shape[0]):
+        out[i] = (phase0[i] + rate[i] * (t - t_ref[i])) % TWO_PI
+    return out
 
 
 @jit

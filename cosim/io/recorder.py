@@ -135,8 +135,9 @@ class Recorder:
 
         The fast path for a model that writes its state in place (``np.copyto``)
         instead of handing :meth:`sample` a dict of copies: nothing is checked
-        but ``t``, so every view must be filled. Valid until the next call; a
-        row never committed is overwritten by the next one.
+        but ``t``, so every view must be filled. Every call hands out the same
+        arrays (one staging row, copied into the buffer by :meth:`commit_row`);
+        a row never committed is overwritten by the next one.
 
         Raises
         ------

@@ -4,7 +4,8 @@
 or written in place into its buffers (:meth:`SampleLog.next_row`, then
 :meth:`SampleLog.commit_row`); it is used only by :class:`cosim.io.recorder.Recorder`.
 The buffers of all variables of one dtype are columns of one block, so the
-finiteness of a whole row is one ``np.isfinite`` call.
+finiteness of a whole row is one ``np.isfinite`` call, and :meth:`SampleLog.next_row`
+hands out views of one staging row made once (committing it is one row copy per dtype).
 """
 
 from __future__ import annotations
@@ -45,7 +46,12 @@ class SampleLog:
         scales = {"agent": h5.make_scale(f, "agent", h5.str_array(agent_ids))}
         scales["axis"] = h5.make_scale(f, "axis", h5.str_array(AXES))
         self.t_buf = np.empty(rows)
-        self.bufs, self.float_blocks = _row_buffers(variables, shapes, rows)
+        self.bufs, self.blocks = _row_buffers(variables, shapes, rows)
+        staged, stage_blocks = _row_buffers(variables, shapes, 1)
+        self.stage = {name: view[0] for name, view in staged.items()}  # what next_row() hands out
+        self._stage_rows = [(self.blocks[dtype], block[0]) for dtype, block in stage_blocks.items()]
+        self.float_stage = [(block[0], np.empty(block.shape[1], dtype=bool))
+                            for dtype, block in stage_blocks.items() if dtype.kind == "f"]
         self._dsets: dict[str, h5py.Dataset] = {}
         self._slots: list[tuple[str, NDArray[Any], tuple[int, ...], str]] = []
         for v, shape in zip(variables, shapes):
@@ -54,7 +60,7 @@ class SampleLog:
             self._dsets[v.name] = dset
             # dtype kinds accepted without loss of meaning: no float into an integer variable
             kinds = "biuf" if np.dtype(v.dtype).kind == "f" else "biu"
-            self._slots.append((v.name, self.bufs[v.name], shape, kinds))
+            self._slots.append((v.name, self.stage[v.name], shape, kinds))
         self._names = self.bufs.keys()
         self.k = self.written = 0  # rows in the buffer, rows in the file
         self._last_t = -np.inf
@@ -62,7 +68,7 @@ class SampleLog:
 
     def sample(self, t: float, values: Mapping[str, NDArray[Any]]) -> bool:
         """Check and buffer one row at ``t``; return True if a block was written (see :meth:`Recorder.sample`)."""
-        i = self._start_row(t)
+        self._start_row(t)
         if values.keys() != self._names:
             self._bad_names(values)
         for name, buf, shape, kinds in self._slots:
@@ -73,19 +79,18 @@ class SampleLog:
                 self._row_t = None  # the row is not recorded
                 expected = f"shape {shape} of {buf.dtype}"
                 raise ValueError(f"variable {name!r}: expected {expected}, got shape {arr.shape} of {arr.dtype}")
-            buf[i] = arr
+            buf[...] = arr
         return self.commit_row()
 
     def next_row(self, t: float) -> dict[str, NDArray[Any]]:
-        """Views of the next buffer row, one per variable (see :meth:`Recorder.next_row`)."""
-        i = self._start_row(t)
-        return {name: buf[i] for name, buf in self.bufs.items()}
+        """Views of the staging row, one per variable, the same arrays at every call (see :meth:`Recorder.next_row`)."""
+        self._start_row(t)
+        return self.stage
 
     def row_is_finite(self) -> bool:
         """Whether every float of the row handed out by :meth:`next_row` is finite (one test per float dtype)."""
-        i = self.k
-        for block in self.float_blocks:
-            if not np.isfinite(block[i]).all():
+        for row, ok in self.float_stage:
+            if not np.isfinite(row, out=ok).all():
                 return False
         return True
 
@@ -95,6 +100,8 @@ class SampleLog:
         if t is None:
             raise RuntimeError("commit_row() without a row handed out by next_row()")
         i = self.k
+        for block, row in self._stage_rows:
+            block[i] = row
         self.t_buf[i] = t
         self._last_t, self._row_t = t, None
         self.k = i + 1
@@ -103,11 +110,10 @@ class SampleLog:
         self.flush()
         return True
 
-    def _start_row(self, t: float) -> int:
+    def _start_row(self, t: float) -> None:
         if not t >= self._last_t:
             raise ValueError(f"sample time must be non-decreasing, got t={t!r} after t={self._last_t!r}")
         self._row_t = t
-        return self.k
 
     def _bad_names(self, values: Mapping[str, Any]) -> None:
         self._row_t = None  # the row is not recorded
@@ -126,12 +132,12 @@ class SampleLog:
 
 def _row_buffers(
     variables: Sequence[Variable], shapes: Sequence[tuple[int, ...]], rows: int
-) -> tuple[dict[str, NDArray[Any]], list[NDArray[Any]]]:
+) -> tuple[dict[str, NDArray[Any]], dict[np.dtype[Any], NDArray[Any]]]:
     """Per-variable buffers, shape (rows, *shape), each a view of its columns in one block per dtype.
 
     With one block per dtype, one row of every float variable is one
     contiguous array: a sample's finiteness is one ``np.isfinite`` call.
-    Returns the buffers by name and the float blocks.
+    Returns the buffers by name and the blocks, shape (rows, width), by dtype.
     """
     widths: dict[np.dtype[Any], int] = {}
     offsets = []
@@ -144,4 +150,4 @@ def _row_buffers(
     for v, shape, offset in zip(variables, shapes, offsets):
         columns = blocks[np.dtype(v.dtype)][:, offset : offset + int(np.prod(shape))]
         bufs[v.name] = columns.reshape((rows, *shape))  # a view: the columns are contiguous within a row
-    return bufs, [b for dtype, b in blocks.items() if dtype.kind == "f"]
+    return bufs, blocks
