@@ -15,7 +15,7 @@ import pytest
 import xarray as xr
 
 from cosim.core.state import STATUS_MEANINGS
-from cosim.io import provenance
+from cosim.io import layout, provenance
 from cosim.io.recorder import SCHEMA_VERSION, Recorder, Variable
 from cosim.radio.outcomes import FLAG_MEANINGS, N_OUTCOMES, Outcome
 
@@ -171,16 +171,16 @@ def test_finish_renames_and_writes_status_last(tmp_path: Path, monkeypatch: pyte
     """finish() writes status='complete' as the last root attribute, then renames."""
     path = tmp_path / "run.h5"
     written: list[tuple[str, object]] = []
-    original = h5py.AttributeManager.__setitem__
+    original = layout.write_attr
 
-    def spy(self: h5py.AttributeManager, key: str, value: object) -> None:
+    def spy(obj: h5py.File, key: str, value: object) -> None:
         written.append((key, value))
-        original(self, key, value)
+        original(obj, key, value)
 
     rec = make(path)
     rec.sample(0.0, row(0))
     assert rec.part_path == tmp_path / "run.h5.part" and rec.part_path.exists() and not path.exists()
-    monkeypatch.setattr(h5py.AttributeManager, "__setitem__", spy)
+    monkeypatch.setattr(layout, "write_attr", spy)
     assert rec.finish({"n_samples": rec.n_samples}) == path
     monkeypatch.undo()
     assert written[-1] == ("status", "complete")

@@ -22,7 +22,9 @@ from typing import Any
 
 import h5py
 import numpy as np
-from h5py import h5a, h5d, h5o, h5s, h5t
+from h5py import h5a, h5d, h5ds, h5o, h5p, h5s, h5t
+from h5py._hl import filters as h5filters
+from h5py._hl.base import array_for_new_object
 from numpy.typing import NDArray
 
 from cosim.radio.outcomes import Outcome
@@ -105,6 +107,48 @@ def now_utc() -> str:
     return datetime.now(timezone.utc).isoformat(timespec="seconds").replace("+00:00", "Z")
 
 
+_DCPLS: dict[tuple[Any, ...], h5p.PropDCID] = {}
+
+
+def _dcpl(shape: tuple[int, ...], dtype: np.dtype[Any], chunks: tuple[int, ...] | None,
+          maxshape: tuple[int | None, ...] | None, filters: Mapping[str, Any]) -> h5p.PropDCID:
+    """The creation property list h5py's ``create_dataset`` makes for these settings, made once per process."""
+    strings = h5py.check_string_dtype(dtype) is not None
+    key = (shape, dtype.str, strings, chunks, maxshape, tuple(sorted(filters.items())))
+    dcpl = _DCPLS.get(key)
+    if dcpl is None:
+        dcpl = h5filters.fill_dcpl(
+            h5p.create(h5p.DATASET_CREATE), shape, dtype, chunks, filters.get("compression"),
+            filters.get("compression_opts"), filters.get("shuffle"), filters.get("fletcher32"), maxshape,
+            None, None, False)
+        dcpl.set_obj_track_times(False)  # h5py's defaults: reproducible files, attribute order untracked
+        dcpl.set_attr_creation_order(0)
+        _DCPLS[key] = dcpl
+    return dcpl
+
+
+def create_dataset(g: h5py.Group, name: str, dtype: Any, *, shape: tuple[int, ...] | None = None,
+                   data: NDArray[Any] | None = None, maxshape: tuple[int | None, ...] | None = None,
+                   chunks: tuple[int, ...] | None = None, **filters: Any) -> h5py.Dataset:
+    """``g.create_dataset(name, shape, dtype, data, maxshape, chunks, **filters)``, the same dataset.
+
+    Through the low-level API with the property list of each kind of dataset made once:
+    h5py's own call costs ~2.5x the HDF5 work (a run creates ~40 datasets).
+    """
+    dtype = np.dtype(dtype)
+    if data is not None:
+        data = array_for_new_object(data, specified_dtype=dtype)
+        shape = data.shape
+    assert shape is not None
+    dcpl = _dcpl(shape, dtype, chunks, maxshape, filters)
+    unlimited = None if maxshape is None else tuple(h5s.UNLIMITED if m is None else m for m in maxshape)
+    dsid = h5d.create(g.id, name.encode("utf-8"), h5t.py_create(dtype, logical=1),
+                      h5s.create_simple(shape, unlimited), dcpl=dcpl)
+    if data is not None:
+        dsid.write(h5s.ALL, h5s.ALL, data)
+    return h5py.Dataset(dsid)
+
+
 def make_scale(
     g: h5py.Group,
     name: str,
@@ -117,16 +161,16 @@ def make_scale(
 ) -> h5py.Dataset:
     """A dimension scale whose dimension name is its dataset name (an xarray index)."""
     if unlimited:
-        d = g.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dtype, chunks=(chunk,), **GZIP)
+        d = create_dataset(g, name, dtype, shape=(0,), maxshape=(None,), chunks=(chunk,), **GZIP)
     else:
         assert data is not None
         strings = dtype is None or h5py.check_string_dtype(np.dtype(dtype)) is not None
         # HDF5 filters refuse variable-length data: strings carry TEXT_CHECKSUM_ATTR instead
         filters = {} if strings else {"chunks": data.shape, **CHECKSUM}
-        d = g.create_dataset(name, data=data, dtype=STR if dtype is None else dtype, **filters)
+        d = create_dataset(g, name, STR if dtype is None else dtype, data=data, **filters)
     if units:
-        d.attrs["units"] = units
-    d.make_scale(name)
+        write_attr(d, "units", units)
+    h5ds.set_scale(d.id, name.encode("utf-8"))
     return d
 
 
@@ -135,11 +179,9 @@ def make_var(g: h5py.Group, name: str, scales: Sequence[h5py.Dataset], *, dtype:
     fixed = tuple(s.shape[0] for s in scales[1:])
     # gzip on variable-length strings would only compress heap pointers, and HDF5 refuses Fletcher-32 on them
     gzip = {} if h5py.check_string_dtype(np.dtype(dtype)) else GZIP
-    d = g.create_dataset(
-        name, shape=(0, *fixed), maxshape=(None, *fixed), chunks=(chunk, *fixed), dtype=dtype, **gzip
-    )
+    d = create_dataset(g, name, dtype, shape=(0, *fixed), maxshape=(None, *fixed), chunks=(chunk, *fixed), **gzip)
     for i, s in enumerate(scales):
-        d.dims[i].attach_scale(s)
+        h5ds.attach_scale(d.id, s.id, i)
     return d
 
 
@@ -212,7 +254,20 @@ def attr_value(key: str, value: Any) -> Any:
 def set_attrs(obj: h5py.File | h5py.Group | h5py.Dataset, attrs: Mapping[str, Any]) -> None:
     """Write checked attributes on a file, group or dataset."""
     for key, value in attrs.items():
-        obj.attrs[key] = attr_value(key, value)
+        write_attr(obj, key, attr_value(key, value))
+
+
+def write_attr(obj: h5py.File | h5py.Group | h5py.Dataset, key: str, value: Any) -> None:
+    """``obj.attrs[key] = value``, the same attribute, through the low-level API (a third of h5py's cost)."""
+    data = array_for_new_object(value)
+    name = key.encode("utf-8")
+    if h5a.exists(obj.id, name):
+        h5a.delete(obj.id, name)
+    attr = h5a.create(obj.id, name, h5t.py_create(data.dtype, logical=True), h5s.create_simple(data.shape))
+    try:
+        attr.write(data, mtype=h5t.py_create(data.dtype))
+    finally:
+        attr.close()
 
 
 MDC_BYTES_PER_GROWING_DATASET = 8 * 1024
@@ -310,7 +365,7 @@ class EventLog:
         g = f.create_group("events", track_order=True)
         self.agent_ids, self.rows = agent_ids, rows
         self.scale = make_scale(g, "event", dtype="i8", unlimited=True, chunk=min(rows, 256))
-        self.scale.attrs["long_name"] = "event index, in order of logging"
+        write_attr(self.scale, "long_name", "event index, in order of logging")
         var = var_maker(g, self.scale, min(rows, 256))
         self.dsets = {
             "time": var("time", "f8", "s", "event time"),

@@ -102,8 +102,8 @@ class Recorder:
         self._file = h5py.File(self.part_path, "w", track_order=True, rdcc_nbytes=0)
         try:
             h5.set_attrs(self._file, attrs)
-            self._file.attrs["status"] = "running"
-            self._file.attrs["created_utc"] = h5.now_utc()
+            h5.write_attr(self._file, "status", "running")
+            h5.write_attr(self._file, "created_utc", h5.now_utc())
             self._samples = SampleLog(self._file, self._agent_ids, self._variables, flush_rows)
             self._frames = FrameLog(self._file, self._agent_ids, store_outcome_matrix, flush_rows, links)
             self._events = h5.EventLog(self._file, self._agent_ids, flush_rows)
@@ -318,10 +318,10 @@ class Recorder:
         self._frames.write_totals()
         h5.seal_text(self._file)
         h5.set_attrs(self._file, extra)
-        self._file.attrs["finished_utc"] = h5.now_utc()
+        h5.write_attr(self._file, "finished_utc", h5.now_utc())
         if status == "aborted":  # readers open it and show the mark
-            self._file.attrs["error_message"] = message[:4000]
-        self._file.attrs["status"] = status  # last: a file that says complete is complete
+            h5.write_attr(self._file, "error_message", message[:4000])
+        h5.write_attr(self._file, "status", status)  # last: a file that says complete is complete
         self._close()
         h5.publish(self.part_path, self.final_path)
         mark_written(self.final_path)
@@ -342,9 +342,9 @@ class Recorder:
                 self._frames.write_totals()
             except Exception as exc:  # keep going: the status matters more than the last block
                 message = f"{message}; while flushing: {exc!r}"
-            self._file.attrs["error_message"] = message[:4000]  # attributes should stay small
-            self._file.attrs["finished_utc"] = h5.now_utc()
-            self._file.attrs["status"] = status
+            h5.write_attr(self._file, "error_message", message[:4000])  # attributes should stay small
+            h5.write_attr(self._file, "finished_utc", h5.now_utc())
+            h5.write_attr(self._file, "status", status)
         finally:
             self._close()
         return self.part_path

@@ -42,7 +42,7 @@ class SampleLog:
         # h5py advice: chunks of 10 KiB..1 MiB; the buffer block is the natural chunk unless too big.
         chunk = max(1, min(rows, 2**20 // max(row_bytes, default=8)))
         self.time = h5.make_scale(f, "time", dtype="f8", units="s", unlimited=True, chunk=chunk)
-        self.time.attrs["long_name"] = "simulation time"
+        h5.write_attr(self.time, "long_name", "simulation time")
         scales = {"agent": h5.make_scale(f, "agent", h5.str_array(agent_ids))}
         scales["axis"] = h5.make_scale(f, "axis", h5.str_array(AXES))
         self.t_buf = np.empty(rows)
