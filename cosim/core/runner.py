@@ -22,9 +22,7 @@ from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
-
-from tqdm import tqdm
+from typing import TYPE_CHECKING, Any
 
 import cosim
 from cosim.config.events import events_after_end
@@ -38,6 +36,9 @@ from cosim.core.world import World
 from cosim.io import provenance
 from cosim.io.recorder import Recorder
 from cosim.radio.outcomes import FLAG_MEANINGS, Outcome
+
+if TYPE_CHECKING:
+    from tqdm import tqdm
 
 
 class OutputError(Exception):
@@ -237,6 +238,8 @@ class _CompileNotice:
 
     def started(self, _kernel: str) -> None:
         if self.shown and self.count == 0:
+            from tqdm import tqdm
+
             tqdm.write("compiling the simulation kernels: once per install, later runs load them from the cache",
                        file=sys.stderr)
         if self.bar is not None:
@@ -259,10 +262,15 @@ class _CompileNotice:
 def _progress_bar(duration_s: float, notice: _CompileNotice) -> Iterator[Callable[[float], None]]:
     """Sim-seconds progress on stderr, shown only when ``notice.shown`` (stderr a terminal, not quiet).
 
-    Yields ``show(t)``, which moves the bar to simulated time ``t``.
+    Yields ``show(t)``, which moves the bar to simulated time ``t``. Unshown, tqdm is not imported.
     """
-    bar = tqdm(total=round(duration_s, 3), unit="sim-s", disable=not notice.shown, leave=False)
-    if not bar.disable and duration_s > 0:
+    if not notice.shown:
+        yield lambda _t: None
+        return
+    from tqdm import tqdm
+
+    bar = tqdm(total=round(duration_s, 3), unit="sim-s", leave=False)
+    if duration_s > 0:
         notice.bar = bar
 
     def show(t: float) -> None:
