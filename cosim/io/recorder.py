@@ -31,6 +31,7 @@ from numpy.typing import NDArray
 
 import cosim
 from cosim.io import layout as h5
+from cosim.io.events import EventLog
 from cosim.io.frames import FrameLog
 from cosim.io.layout import Variable
 from cosim.io.samples import SampleLog
@@ -106,7 +107,7 @@ class Recorder:
             h5.write_attr(self._file, "created_utc", h5.now_utc())
             self._samples = SampleLog(self._file, self._agent_ids, self._variables, flush_rows)
             self._frames = FrameLog(self._file, self._agent_ids, store_outcome_matrix, flush_rows, links)
-            self._events = h5.EventLog(self._file, self._agent_ids, flush_rows)
+            self._events = EventLog(self._file, self._agent_ids, flush_rows)
             # the chunk indexes grow with the data; only their last nodes are needed for appending
             h5.fix_metadata_cache(self._file, h5.MDC_BYTES_PER_GROWING_DATASET * h5.growing_datasets(self._file))
             self._file.flush()
@@ -135,9 +136,8 @@ class Recorder:
 
         The fast path for a model that writes its state in place (``np.copyto``)
         instead of handing :meth:`sample` a dict of copies: nothing is checked
-        but ``t``, so every view must be filled. Every call hands out the same
-        arrays (one staging row, copied into the buffer by :meth:`commit_row`);
-        a row never committed is overwritten by the next one.
+        but ``t``, so every view must be filled. Every call hands out the same arrays
+        (a staging row, copied by :meth:`commit_row`); an uncommitted row is overwritten.
 
         Raises
         ------
