@@ -31,6 +31,7 @@ from numpy.typing import NDArray
 
 import cosim
 from cosim.io import layout as h5
+from cosim.io.events import EventLog
 from cosim.io.frames import BELOW, FrameLog, count_outcomes
 from cosim.io.layout import Variable
 from cosim.io.samples import SampleLog
@@ -102,11 +103,11 @@ class Recorder:
         self._file = h5py.File(self.part_path, "w", track_order=True, rdcc_nbytes=0)
         try:
             h5.set_attrs(self._file, attrs)
-            self._file.attrs["status"] = "running"
-            self._file.attrs["created_utc"] = h5.now_utc()
+            h5.write_attr(self._file, "status", "running")
+            h5.write_attr(self._file, "created_utc", h5.now_utc())
             self._samples = SampleLog(self._file, self._agent_ids, self._variables, flush_rows)
             self._frames = FrameLog(self._file, self._agent_ids, store_outcome_matrix, flush_rows, links)
-            self._events = h5.EventLog(self._file, self._agent_ids, flush_rows)
+            self._events = EventLog(self._file, self._agent_ids, flush_rows)
             # the chunk indexes grow with the data; only their last nodes are needed for appending
             h5.fix_metadata_cache(self._file, h5.MDC_BYTES_PER_GROWING_DATASET * h5.growing_datasets(self._file))
             self._file.flush()
@@ -135,8 +136,8 @@ class Recorder:
 
         The fast path for a model that writes its state in place (``np.copyto``)
         instead of handing :meth:`sample` a dict of copies: nothing is checked
-        but ``t``, so every view must be filled. Valid until the next call; a
-        row never committed is overwritten by the next one.
+        but ``t``, so every view must be filled. Every call hands out the same arrays
+        (a staging row, copied by :meth:`commit_row`); an uncommitted row is overwritten.
 
         Raises
         ------
@@ -157,9 +158,8 @@ class Recorder:
 
     # -- frames and events -------------------------------------------------
 
-    def frame(
-        self, tx_start: float, tx_end: float, sender: int, payload_bytes: int, outcomes: NDArray[np.int8]
-    ) -> None:
+    def frame(self, tx_start: float, tx_end: float, sender: int, payload_bytes: int,
+              outcomes: NDArray[np.int8]) -> None:
         """Log one transmitted frame and its outcome at every agent.
 
         Parameters
@@ -318,10 +318,10 @@ class Recorder:
         self._frames.write_totals()
         h5.seal_text(self._file)
         h5.set_attrs(self._file, extra)
-        self._file.attrs["finished_utc"] = h5.now_utc()
+        h5.write_attr(self._file, "finished_utc", h5.now_utc())
         if status == "aborted":  # readers open it and show the mark
-            self._file.attrs["error_message"] = message[:4000]
-        self._file.attrs["status"] = status  # last: a file that says complete is complete
+            h5.write_attr(self._file, "error_message", message[:4000])
+        h5.write_attr(self._file, "status", status)  # last: a file that says complete is complete
         self._close()
         h5.publish(self.part_path, self.final_path)
         mark_written(self.final_path)
@@ -342,9 +342,9 @@ class Recorder:
                 self._frames.write_totals()
             except Exception as exc:  # keep going: the status matters more than the last block
                 message = f"{message}; while flushing: {exc!r}"
-            self._file.attrs["error_message"] = message[:4000]  # attributes should stay small
-            self._file.attrs["finished_utc"] = h5.now_utc()
-            self._file.attrs["status"] = status
+            h5.write_attr(self._file, "error_message", message[:4000])  # attributes should stay small
+            h5.write_attr(self._file, "finished_utc", h5.now_utc())
+            h5.write_attr(self._file, "status", status)
         finally:
             self._close()
         return self.part_path
