@@ -217,6 +217,39 @@ def test_row_views_share_one_block_per_dtype_and_catch_non_finite(tmp_path: Path
     rec.abort("failed", "test")
 
 
+def in_row_form(codes: np.ndarray, rows: np.ndarray) -> Any:
+    """CSR cells of ``codes`` (k, n): frame ``f`` in the dense-row form (every agent, in agent order) where
+    ``rows[f]``, else its cells that are not BELOW_SENSITIVITY."""
+    n = codes.shape[1]
+    listed = [np.arange(n) if row else np.flatnonzero(c != BELOW) for c, row in zip(codes, rows, strict=True)]
+    row_ptr = np.concatenate([[0], np.cumsum([len(r) for r in listed])]).astype(np.int64)
+    receivers = np.concatenate([*listed, np.zeros(0, dtype=np.int64)]).astype(np.int32)
+    return row_ptr, receivers, np.concatenate([*(c[r] for c, r in zip(codes, listed)), np.zeros(0, np.int8)])
+
+
+@pytest.mark.parametrize("form", ["every frame", "by the rule", "none"])
+def test_the_dense_row_form_writes_the_file_the_sparse_form_writes(tmp_path: Path, form: str) -> None:
+    """Frames listing every agent (as the media list a frame most agents hear), all, by the media's rule (an
+    eighth of the agents) or none, against the sparse listing: same file, bit for bit (counts, links, matrix)."""
+    rng = np.random.default_rng(11)
+    ids = tuple(f"a{i}" for i in range(40))
+    sparse, rows = (Recorder(tmp_path / f"{name}.h5", ids, VARIABLES, store_outcome_matrix=True, root_attrs={},
+                             flush_rows=7) for name in ("sparse", "rows"))
+    n = len(ids)
+    for b in range(40):
+        k = int(rng.integers(1, 21))
+        start, end, sender, payload, codes = random_frames(rng, k, n=n, density=float(rng.choice([0.05, 0.5, 1.0])))
+        start = start / 3.0 * 0.2 + 0.2 * b
+        end = start + 1e-4
+        heard = 8 * (codes != BELOW).sum(axis=1) > n
+        row_form = {"every frame": np.ones(k, bool), "by the rule": heard, "none": np.zeros(k, bool)}[form]
+        sparse.frames(start, end, sender, payload, sparse_outcomes(codes))
+        rows.frames(start, end, sender, payload, in_row_form(codes, row_form))
+    sparse.finish({})
+    rows.finish({})
+    assert_same_files(tmp_path / "sparse.h5", tmp_path / "rows.h5")
+
+
 @pytest.mark.parametrize("density", [0.0, 0.02, 0.2, 0.3, 0.9, 1.0])
 def test_outcome_counts_of_cells_equal_a_direct_count(density: float) -> None:
     """count_outcomes over the CSR cells equals a direct count of the matrix, with or without BELOW cells listed."""

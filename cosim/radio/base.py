@@ -61,7 +61,8 @@ class FrameBlock:
     listener call (copy what you keep). The outcomes are sparse, frame by frame
     (CSR): frame ``i`` lists the receivers ``receivers[row_ptr[i]:row_ptr[i + 1]]``
     with their codes, each receiver at most once, in no set order; every agent it
-    does not list is BELOW_SENSITIVITY. :meth:`dense` gives the matrix.
+    does not list is BELOW_SENSITIVITY. A frame most agents hear lists them all, in
+    agent order (its codes are its outcome row). :meth:`dense` gives the matrix.
 
     Attributes
     ----------

@@ -274,23 +274,27 @@ def end(
 ) -> int:
     """Outcomes of the frame in slot ``g`` at its end, its slot freed; returns how many cells ``m`` it wrote.
 
-    ``receivers[:m]``, ``codes[:m]``: every receiver whose outcome is not BELOW_SENSITIVITY, with
-    its code (the sender last; each at most once; room for ``n`` needed); every other receiver is
-    BELOW_SENSITIVITY. ``down``: the agents whose radio is not up, ascending (``status`` != FLYING).
-    ``u``: the frame's loss uniforms, shape (n,), read only if the loss probability is > 0.
+    ``receivers[:m]``, ``codes[:m]`` (room for ``n`` needed), each receiver at most once: a
+    :func:`dense` frame lists every agent in agent order, BELOW_SENSITIVITY included (``m = n``:
+    ``codes`` is its outcome row); any other lists the receivers whose outcome is not
+    BELOW_SENSITIVITY, the sender last. ``down``: the agents whose radio is not up, ascending
+    (``status`` != FLYING). ``u``: the frame's loss uniforms, shape (n,), read only if the loss
+    probability is > 0.
     """
     cap = R.shape[0]
     p_loss = F[cap, P_LOSS]
     sender = I[SENDER_ROW, g]
-    if dense(I[CELLS_ROW, g], R.shape[1]):  # a collision domain: whole rows, which vectorise
-        m = _end_rows(status, R[g], sender, receivers, codes)
+    row_form = dense(I[CELLS_ROW, g], R.shape[1])  # a collision domain: whole rows, which vectorise
+    if row_form:
+        m = _end_rows(status, R[g], receivers, codes)
     else:
         m = _end_cells(status, down, R[g], C[g], I[CELLS_ROW, g], sender, receivers, codes)
     if p_loss > 0.0:
         apply_loss(receivers[:m], codes[:m], u, p_loss)
-    receivers[m], codes[m] = sender, _SENDER
+    at = sender if row_form else m
+    receivers[at], codes[at] = sender, _SENDER
     _free_slot(I, g)
-    return m + 1
+    return m if row_form else m + 1
 
 
 @jit
@@ -338,19 +342,15 @@ def _end_cells(status: Int8Array, down: Int64Array, state: Int8Array, cells: Int
 
 
 @internal
-def _end_rows(status: Int8Array, state: Int8Array, sender: int, receivers: Int32Array, codes: Int8Array) -> int:
-    """:func:`_end_cells` over the whole row (the same outcomes, ascending): for frames most agents hear."""
+def _end_rows(status: Int8Array, state: Int8Array, receivers: Int32Array, codes: Int8Array) -> int:
+    """:func:`_end_cells` over the whole row, every agent listed in agent order (the dense-row form); returns ``n``."""
     for r in range(state.shape[0]):  # branch-free, so that it vectorises; marks only where it is heard
         st = state[r]
+        receivers[r] = r
         codes[r] = max(max(_DOWN if status[r] != _FLYING else _DELIVERED, _BELOW if st < _HEARS else _DELIVERED),
                        st & _MARK)
         state[r] = 0
-    m = 0
-    for r in range(state.shape[0]):  # compacted in place (m <= r)
-        code = codes[r]
-        receivers[m], codes[m] = r, code
-        m += 1 if code != _BELOW and r != sender else 0
-    return m
+    return state.shape[0]
 
 
 @internal

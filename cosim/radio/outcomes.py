@@ -7,6 +7,8 @@ from enum import IntEnum
 import numpy as np
 from numpy.typing import NDArray
 
+from cosim.core.jit import jit
+
 
 class Outcome(IntEnum):
     """What happened to one frame at one agent.
@@ -46,11 +48,19 @@ Cells = tuple[NDArray[np.int64], NDArray[np.int32], NDArray[np.int8]]
 def dense_outcomes(row_ptr: NDArray[np.int64], receivers: NDArray[np.int32], codes: NDArray[np.integer],
                    n_agents: int) -> NDArray[np.int8]:
     """CSR outcomes (:class:`~cosim.radio.base.FrameBlock`) as the matrix, shape (len(row_ptr) - 1, n_agents), int8."""
-    k = len(row_ptr) - 1
-    out = np.full((k, n_agents), _BELOW, dtype=np.int8)
-    frame = np.repeat(np.arange(k), np.diff(row_ptr[:k + 1]))
-    out[frame, receivers[:row_ptr[k]]] = codes[:row_ptr[k]]
+    out = np.full((len(row_ptr) - 1, n_agents), _BELOW, dtype=np.int8)
+    _scatter(row_ptr, receivers, codes, out)
     return out
+
+
+@jit
+def _scatter(row_ptr: NDArray[np.int64], receivers: NDArray[np.integer], codes: NDArray[np.integer],
+             out: NDArray[np.int8]) -> None:
+    """``out[f, receivers[j]] = codes[j]`` for each cell ``j`` of frame ``f``: one write per cell, compiled."""
+    for f in range(out.shape[0]):
+        row = out[f]
+        for j in range(row_ptr[f], row_ptr[f + 1]):
+            row[receivers[j]] = codes[j]
 
 
 def sparse_outcomes(out: NDArray[np.integer]) -> Cells:
