@@ -35,6 +35,7 @@ from cosim.config.models import Model, SimConfig
 from cosim.core import interrupt, jit
 from cosim.core.world import World
 from cosim.firmware import bound, rules
+from cosim.firmware.app import rules_of
 
 WAIT_S = 600.0
 """The longest this process waits for the helper before it compiles ``receive`` itself."""
@@ -91,9 +92,7 @@ def _pays(cfg: SimConfig) -> bool:
 
 def _receive(cfg: SimConfig) -> Any:
     """The receive kernel of ``cfg``'s rule set (:func:`cosim.firmware.bound.kernels_for`)."""
-    fw = cfg.firmware
-    rule_set = rules.rule_set(fw.phase_response, cfg.swarming.law, fw.desync_rule, fw.tx_schedule)
-    return bound.kernels_for(rule_set).receive
+    return bound.kernels_for(rules_of(cfg)).receive
 
 
 def compile_receive(cfg: SimConfig) -> None:

@@ -70,6 +70,12 @@ def _entry(kernel: Any, compiled: bool) -> Any:
     return kernel if compiled else getattr(kernel, "py_func", kernel)
 
 
+def rules_of(cfg: SimConfig) -> rules.RuleSet:
+    """The four firmware rules ``cfg`` names (:func:`cosim.firmware.rules.rule_set`)."""
+    fw = cfg.firmware
+    return rules.rule_set(fw.phase_response, cfg.swarming.law, fw.desync_rule, fw.tx_schedule)
+
+
 class SwarmFirmware:
     """Firmware state of every drone (:attr:`drones`, shaped ``(n_agents, ...)``) and its per-event path.
 
@@ -114,7 +120,7 @@ class SwarmFirmware:
         # the midpoint family's post-fire delays (named streams: building them or not changes no other numbers)
         hidden = self.params.schedule == HIDDEN_DESYNC
         self.dither_rngs = [stream(entropy, "firmware.dither", i) for i in range(n)] if hidden else []
-        self.rules = rules.rule_set(fw.phase_response, sw.law, fw.desync_rule, fw.tx_schedule)
+        self.rules = rules_of(cfg)
         rule_kernels = bound.kernels_for(self.rules)
         self.loop_kernel = rule_kernels.run
         self._receive = _entry(rule_kernels.receive, self.compiled)
